@@ -1,0 +1,350 @@
+r"""Moving-grid formulation in (u, e, d), fully implicit (backward Euler) -- DESIGN.md section 3A.
+
+Continuous problem
+------------------
+With ``eta = y/h(t)`` the momentum balance (2.1)+(2.2) on the flowing layer ``0 <= eta <= 1`` is
+
+.. math::
+    \partial_t v|_\eta = s(\eta) + c\,\partial_\eta(\eta^{1/2}\partial_\eta v)
+                         + a\,\eta\,\partial_\eta v,\qquad
+    s = g_\perp(\tan\theta - \tan\phi_c) - 2\mu_w g_\perp h\eta/W,\quad
+    c = \chi D g_\perp^{1/2}/h^{3/2},\quad a = \dot h/h,
+
+with ``eta^(1/2) v_eta -> 0`` at the surface, ``v = 0`` at the base, basal shear rate
+``gamma_b = -v_eta(1)/h``, ``dh/dt = e - d`` and the pairs (3.5)-(3.6)
+``0 <= e ⊥ gamma_max(h) - gamma_b >= 0``, ``0 <= d ⊥ gamma_b >= 0``; with a floor ``h <= H`` and a
+third pair ``0 <= f ⊥ H - h >= 0`` whose ``f`` is added to the slack of the first pair.
+
+Discrete problem (one step from ``t^n`` to ``t^{n+1} = t^n + dt``)
+-------------------------------------------------------------------
+Nodes ``eta_i = i/N``, ``i = 0..N`` (``N = cells``), ``v_N = 0``; faces ``eta_{i+1/2}`` with
+``p_{i+1/2} = eta_{i+1/2}^{1/2}``; unknowns ``v_0..v_{N-1}`` and ``e, d`` (and ``f``), with
+``h = h^n + dt (e - d)`` and every coefficient taken at the new time (fully implicit):
+``c = c(h)``, ``a = (h - h^n)/(dt h)``, ``s_i = s(eta_i; h, theta^{n+1})``.
+
+* interior control volumes ``[eta_i - deta/2, eta_i + deta/2]``, ``1 <= i <= N-1``:
+
+  ``v_i - v_i^n = dt s_i + dt c (p_{i+1/2}(v_{i+1}-v_i) - p_{i-1/2}(v_i-v_{i-1}))/deta^2
+  + dt a eta_i (v_{i+1} - v_{i-1})/(2 deta)``;
+
+* the surface half volume ``[0, deta/2]`` (zero flux at ``eta = 0``; ``s`` and ``eta`` averaged
+  over the half cell, hence at ``eta = deta/4``):
+
+  ``v_0 - v_0^n = dt s(deta/4) + 2 dt c p_{1/2}(v_1 - v_0)/deta^2 + dt a (v_1 - v_0)/4``;
+
+* the basal flux ``F_b = v_eta(1)`` from the balance of the basal half volume ``[1 - deta/2, 1]``
+  (``v_N = 0`` at all times, so ``dv/dt`` there is the 1/4-weighted value of node ``N-1``):
+
+  ``c (F_b + p_{N-1/2} v_{N-1}/deta) = -(deta/2) [s(1-deta/4) - a (1-deta/4) v_{N-1}/deta
+  - (v_{N-1} - v_{N-1}^n)/(4 dt)]``, and ``gamma_b = -F_b/h``.
+
+  This is second order in ``deta`` (it is exact for the Bagnold profile ``1 - eta^(3/2)`` up to
+  ``O(deta^2)``), where the plain two-point difference would be first order.
+
+For a fixed ``h`` the momentum rows form one tridiagonal system (LAPACK ``gtsv``), and
+``gamma_b`` is a linear function of ``v``: the step is an MCP whose only nonlinearity is ``h``
+(:class:`lcp_basal.problems.ThicknessStep`), solved exactly by the ``enumeration`` solver.
+
+Start from rest
+---------------
+When ``h^n = 0`` the whole column is at rest, ``u^n(y) = 0`` at *every* depth, so the step is
+posed in fixed coordinates: ``a = 0`` and ``v^n = 0`` (the grid-stretch term corrects the
+transport of a non-zero old profile and there is none). This single Eulerian step reproduces the
+fragile jump to ``min(h_c/2, H)`` and the first step of the brittle ``t^(2/3)`` growth by itself,
+without seeding.
+
+MCP view and scaling
+--------------------
+``z = [v_0..v_{N-1}, e, d (, phi)]``, momentum rows multiplied by ``dt`` (units m/s), shear-rate
+rows multiplied by a length ``ell`` (units m/s), the floor multiplier ``phi = ell f`` paired with
+``(H - h)/dt``. A fragile bed without floor has a free ``s = dh/dt`` instead of ``e, d`` and the
+single equation ``ell gamma_b = 0``. A layer that arrests within the step (no detrainment root
+above ``h_arrest``) ends at ``h = 0`` with ``v = 0``; at ``h <= 0`` the momentum rows read
+``v = 0`` and ``gamma_b = 0``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.linalg import lapack
+
+from lcp_basal import physics
+from lcp_basal.formulation import Formulation, State
+from lcp_basal.problems import ThicknessStep
+
+__all__ = ["MovingGrid", "MovingGridStep"]
+
+
+class MovingGridStep(ThicknessStep):
+    """One backward-Euler step of the moving-grid formulation (see the module docstring).
+
+    Parameters
+    ----------
+    v_n : ndarray, shape (N,)
+        Old velocities at nodes ``eta_0..eta_{N-1}`` [m/s].
+    h_n : float
+        Old thickness [m] (0: column at rest).
+    dt : float
+        Step [s].
+    tan_theta, g_perp : float
+        Inclination and normal gravity at the new time.
+    tan_phi_c, tan_phi_e, chi, D : float
+        Material and bed parameters.
+    wall : float
+        ``mu_w / W`` [1/m] (0 without walls).
+    H : float or None
+        Floor depth [m].
+    h_scale, h_arrest : float
+        A thickness scale used to start bracketing from rest, and the thickness below which the
+        layer counts as arrested [m].
+    """
+
+    def __init__(self, v_n, h_n, dt, *, tan_theta, g_perp, tan_phi_c, tan_phi_e, chi, D, wall,
+                 H, h_scale, h_arrest):
+        self.v_n = np.asarray(v_n, dtype=float)
+        self.N = self.v_n.size
+        self.h_n = float(h_n)
+        self.dt = float(dt)
+        self.tan_theta, self.g_perp = tan_theta, g_perp
+        self.tan_phi_c, self.tan_phi_e, self.chi, self.D = tan_phi_c, tan_phi_e, chi, D
+        self.wall, self.H = wall, H
+        self.fragile = tan_phi_e == tan_phi_c
+        self.h_scale, self.h_arrest = h_scale, h_arrest
+        self.from_rest = self.h_n == 0.0
+        self.ell = max(self.h_n, h_scale)
+        N = self.N
+        self.deta = 1.0 / N
+        self.eta = np.arange(N) * self.deta
+        self.p = np.sqrt((np.arange(N) + 0.5) * self.deta)  # p_{i+1/2}, i = 0..N-1
+        self.G = g_perp * (tan_theta - tan_phi_c)
+        self.free_rate = self.fragile and H is None
+        n_pairs = 1 if self.free_rate else (2 if H is None else 3)
+        lb = np.full(N + n_pairs, -np.inf)
+        ub = np.full(N + n_pairs, np.inf)
+        if not self.free_rate:
+            lb[N:] = 0.0
+        super().__init__(self._F, lb, ub)
+
+    n_velocities = property(lambda self: self.N)
+
+    # -- the reduced maps -------------------------------------------------------------------
+    def _source(self, eta, h):
+        return self.G - 2.0 * self.wall * self.g_perp * h * eta
+
+    def _coefficients(self, h):
+        c = self.chi * self.D * math.sqrt(self.g_perp) / h ** 1.5
+        a = 0.0 if self.from_rest else (h - self.h_n) / (self.dt * h)
+        return c, a
+
+    def _system(self, h):
+        """Tridiagonal (lower, diag, upper) and right-hand side of the momentum rows at ``h``."""
+        N, dt, de = self.N, self.dt, self.deta
+        c, a = self._coefficients(h)
+        k = dt * c / de ** 2
+        pw = self.p  # p_{i+1/2}
+        pe = np.concatenate(([0.0], pw[:-1]))  # p_{i-1/2}, zero flux at the surface
+        adv = dt * a * self.eta / (2.0 * de)
+        diag = 1.0 + k * (pe + pw)
+        lower = -k * pe + adv
+        upper = -k * pw - adv
+        # surface half cell (divided by its width deta/2)
+        diag[0] = 1.0 + 2.0 * k * pw[0] + dt * a / 4.0
+        upper[0] = -2.0 * k * pw[0] - dt * a / 4.0
+        vn = np.zeros(N) if self.from_rest else self.v_n
+        src = self._source(self.eta, h)
+        src[0] = self._source(0.25 * de, h)
+        rhs = vn + dt * src
+        return lower, diag, upper, rhs
+
+    def solve_momentum(self, h_new: float) -> np.ndarray:
+        lower, diag, upper, rhs = self._system(h_new)
+        _, _, _, x, info = lapack.dgtsv(lower[1:], diag, upper[:-1], rhs)
+        if info != 0:  # pragma: no cover - the matrix is an M-matrix for sane inputs
+            raise np.linalg.LinAlgError(f"gtsv failed (info = {info}) at h = {h_new}")
+        return x
+
+    def basal_shear_rate(self, v: np.ndarray, h_new: float) -> float:
+        if h_new <= 0.0:
+            return 0.0
+        de = self.deta
+        c, a = self._coefficients(h_new)
+        vl = v[-1]
+        vln = 0.0 if self.from_rest else self.v_n[-1]
+        w = 1.0 - 0.25 * de
+        bracket = self._source(w, h_new) - a * w * vl / de - (vl - vln) / (4.0 * self.dt)
+        Fb = -self.p[-1] * vl / de - 0.5 * de / c * bracket
+        return -Fb / h_new
+
+    def gamma_max(self, h_new: float) -> float:
+        return float(physics.gamma_max(h_new, self.g_perp, self.tan_phi_e, self.tan_phi_c,
+                                       self.chi, self.D))
+
+    # -- the MCP view ------------------------------------------------------------------------
+    def unpack(self, z):
+        z = np.asarray(z, dtype=float)
+        N = self.N
+        v = z[:N]
+        if self.free_rate:
+            h = self.h_n + self.dt * z[N]
+        else:
+            h = self.h_n + self.dt * (z[N] - z[N + 1])
+        return v, h
+
+    def pack(self, v, h_new):
+        N = self.N
+        if self.free_rate:
+            return np.concatenate((v, [(h_new - self.h_n) / self.dt]))
+        e = max(h_new - self.h_n, 0.0) / self.dt
+        d = max(self.h_n - h_new, 0.0) / self.dt
+        extra = [e, d]
+        if self.H is not None:
+            phi = 0.0
+            if h_new >= self.H:
+                slack = self.ell * (self.gamma_max(h_new) - self.basal_shear_rate(v, h_new))
+                phi = max(-slack, 0.0)
+            extra.append(phi)
+        return np.concatenate((v, extra))
+
+    def _F(self, z):
+        N = self.N
+        v, h = self.unpack(z)
+        F = np.empty(z.size)
+        if h <= 0.0:
+            F[:N] = v
+            gb = 0.0
+            gm = 0.0
+        else:
+            lower, diag, upper, rhs = self._system(h)
+            Av = diag * v
+            Av[1:] += lower[1:] * v[:-1]
+            Av[:-1] += upper[:-1] * v[1:]
+            F[:N] = Av - rhs
+            gb = self.basal_shear_rate(v, h)
+            gm = self.gamma_max(h)
+        if self.free_rate:
+            F[N] = self.ell * gb
+            return F
+        F[N] = self.ell * (gm - gb)
+        F[N + 1] = self.ell * gb
+        if self.H is not None:
+            F[N] += z[N + 2]
+            F[N + 2] = (self.H - h) / self.dt
+        return F
+
+
+@dataclass(frozen=True)
+class MovingGrid(Formulation):
+    """Moving grid in ``eta = y/h``, fully implicit in (u, e, d) (DESIGN.md section 3A).
+
+    Parameters
+    ----------
+    cells : int
+        Number of cells ``N`` across the flowing layer (the grid moves with ``h``).
+    """
+
+    name = "moving_grid"
+    poses = (MovingGridStep,)
+    cells: int = 200
+
+    def __post_init__(self):
+        if isinstance(self.cells, bool) or not isinstance(self.cells, (int, np.integer)) \
+                or self.cells < 4:
+            raise ValueError(f"moving_grid cells = {self.cells!r} must be an integer >= 4")
+
+    # -- helpers ---------------------------------------------------------------------------
+    @property
+    def eta(self) -> np.ndarray:
+        """Node coordinates ``eta_0..eta_N`` [-]."""
+        return np.linspace(0.0, 1.0, self.cells + 1)
+
+    @staticmethod
+    def _driven(scene, t) -> bool:
+        """True when a bed at rest starts to move at time ``t`` (tan theta above threshold)."""
+        return scene.tan_theta(t) > scene.tan_phi_e
+
+    def _make_state(self, t, h, v, e, d, mode, gamma_b) -> State:
+        eta = self.eta
+        u = np.concatenate((v, [0.0])) if h > 0.0 else np.zeros(self.cells + 1)
+        if h > 0.0:
+            shear = -np.diff(u) / (h / self.cells)
+            gmax = max(float(shear.max()), gamma_b)
+            q = h * float(np.sum(0.5 * (u[1:] + u[:-1])) / self.cells)
+        else:
+            gmax, q, gamma_b = 0.0, 0.0, 0.0
+        return State(t=t, h=h, y=eta * h, u=u, e=e, d=d, mode=mode,
+                     surface_velocity=float(u[0]), discharge=q,
+                     basal_shear_rate=float(gamma_b), max_shear_rate=gmax, data=None)
+
+    # -- the seam ----------------------------------------------------------------------------
+    def initial_state(self, scene) -> State:
+        from lcp_basal.analytic.stationary import stationary_profile
+        ini = scene.initial
+        eta = self.eta
+        if ini.state == "rest":
+            return self._make_state(0.0, 0.0, np.zeros(self.cells), 0.0, 0.0, "rest", 0.0)
+        if ini.state == "steady":
+            h = scene.steady_initial_thickness()
+            theta0 = math.radians(ini.theta_deg)
+            gp = float(physics.g_perp(theta0, scene.g))
+            chi, D = scene.grains.chi, scene.grains.D
+            Gam = float(physics.steady_wall_shear_scale(h, gp, chi, D, scene.W, scene.mu_w))
+            gb = float(physics.steady_basal_shear_rate(h, math.tan(theta0), gp, scene.tan_phi_c,
+                                                       chi, D, scene.W, scene.mu_w))
+            u = stationary_profile(eta, h, Gam, gb)
+            mode = "floor" if scene.H is not None and h >= scene.H else "bypass"
+            return self._make_state(0.0, h, u[:-1], 0.0, 0.0, mode, gb)
+        y, u0 = np.asarray(ini.y), np.asarray(ini.u)
+        h = float(y[-1])
+        u = np.interp(eta * h, y, u0)
+        # second-order one-sided estimate of the basal shear rate of the given profile
+        de = 1.0 / self.cells
+        gb = (3 * u[-1] - 4 * u[-2] + u[-3]) / (2 * de * h)
+        return self._make_state(0.0, h, u[:-1], 0.0, 0.0, "bypass", max(gb, 0.0))
+
+    def pose(self, scene, state: State, t_new: float, dt: float):
+        if state.h == 0.0 and not self._driven(scene, t_new):
+            return None
+        v_n = state.u[:-1]
+        return MovingGridStep(
+            v_n, state.h, dt, tan_theta=scene.tan_theta(t_new), g_perp=scene.g_perp(t_new),
+            tan_phi_c=scene.tan_phi_c, tan_phi_e=scene.tan_phi_e, chi=scene.grains.chi,
+            D=scene.grains.D, wall=scene.wall_coefficient, H=scene.H,
+            h_scale=min(scene.grains.D, scene.H or math.inf),
+            h_arrest=1e-6 * scene.grains.D)
+
+    def read(self, scene, state: State, problem: MovingGridStep, solution, t_new: float) -> State:
+        v, h = problem.unpack(solution.z)
+        mode = solution.info.get("mode")
+        if h <= problem.h_arrest:
+            h, v = 0.0, np.zeros_like(v)
+        if mode is None:  # a general solver: classify the step from its outcome
+            mode = _classify(problem, v, h)
+        if h == 0.0:
+            mode = "rest"
+        e = max(h - problem.h_n, 0.0) / problem.dt
+        d = max(problem.h_n - h, 0.0) / problem.dt
+        gb = problem.basal_shear_rate(v, h) if h > 0.0 else 0.0
+        return self._make_state(t_new, h, v, e, d, mode, gb)
+
+    def warm_start(self, state: State, previous: State) -> dict | None:
+        if previous.h > 0.0 and state.h > 0.0:
+            return {"rel_change": abs(state.h - previous.h) / previous.h}
+        return None
+
+
+def _classify(problem: MovingGridStep, v, h) -> str:
+    """Mode of a step from its outcome (for solvers that do not report one)."""
+    if h <= 0.0:
+        return "rest"
+    if problem.H is not None and h >= problem.H * (1 - 1e-12):
+        return "floor"
+    dh = h - problem.h_n
+    scale = 1e-12 * max(problem.h_n, problem.h_scale)
+    if dh > scale:
+        return "entrain"
+    if dh < -scale:
+        return "detrain"
+    return "bypass"

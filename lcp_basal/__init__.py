@@ -1,0 +1,26 @@
+"""lcp_basal: granular surface flows over fragile and brittle erodible beds (Capart 2023).
+
+Each implicit time step of the depth-resolved mu(I) column is a complementarity problem in
+(u, e, d); formulations pose it, interchangeable solvers solve it. ``import lcp_basal`` imports
+no optional solver backend (casadi, osqp, cvxpy are imported only by the solvers that use them).
+
+>>> import lcp_basal
+>>> result = lcp_basal.simulate("parez-brittle-start", t_end=1.0)   # doctest: +SKIP
+"""
+
+from . import physics
+from .errors import (ConvergenceError, LcpBasalError, PluginError, SceneError,
+                     SolverUnavailable, UnsupportedProblem)
+from .result import Result
+from .scene import (Bed, Floor, Grains, InitialState, Protocol, RunSettings, Scene, Walls,
+                    builtin_scene, builtin_scene_names, get_scene, load_scene, scene_from_dict)
+from .simulate import simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "physics", "simulate", "Result", "Scene", "Grains", "Bed", "Walls", "Floor", "Protocol",
+    "InitialState", "RunSettings", "load_scene", "scene_from_dict", "builtin_scene",
+    "builtin_scene_names", "get_scene", "LcpBasalError", "SceneError", "UnsupportedProblem",
+    "SolverUnavailable", "PluginError", "ConvergenceError", "__version__",
+]

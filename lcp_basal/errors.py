@@ -1,0 +1,44 @@
+"""One exception hierarchy for the whole library.
+
+Every error a user can trigger derives from :class:`LcpBasalError`, and each message names the
+offending value, the valid range or choices, and the fix.
+"""
+
+from __future__ import annotations
+
+
+class LcpBasalError(Exception):
+    """Base class of every error raised on purpose by lcp_basal."""
+
+
+class SceneError(LcpBasalError, ValueError):
+    """A scene (TOML file, dictionary or Python object) is malformed or physically ill-posed."""
+
+
+class UnsupportedProblem(LcpBasalError, TypeError):
+    """A solver was handed a problem class it does not accept."""
+
+
+class SolverUnavailable(LcpBasalError, ImportError):
+    """A solver's optional backend is not installed."""
+
+
+class PluginError(LcpBasalError, LookupError):
+    """A formulation or solver name is unknown, or a plugin is broken."""
+
+
+class ConvergenceError(LcpBasalError, RuntimeError):
+    """A time step could not be solved.
+
+    Attributes
+    ----------
+    partial : lcp_basal.result.Result or None
+        The result up to the last successful step, so that the work done is not lost.
+    diagnostics : dict
+        What the solver reported for the failing step (status, iterations, residual, ...).
+    """
+
+    def __init__(self, message: str, partial=None, diagnostics: dict | None = None):
+        super().__init__(message)
+        self.partial = partial
+        self.diagnostics = dict(diagnostics or {})

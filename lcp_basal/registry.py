@@ -1,0 +1,93 @@
+"""Plugin registry: formulations and solvers found through entry points.
+
+Two entry-point groups, ``lcp_basal.formulations`` and ``lcp_basal.solvers``. The built-ins register
+through the project's own ``pyproject.toml`` exactly as a third party's would, so the core never
+imports a plugin by name. Lookups accept a registered name or a class (or instance) directly. A
+plugin whose import fails is warned about and skipped; asking for it by name raises
+:class:`~lcp_basal.errors.PluginError` with the original error.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from importlib.metadata import entry_points
+
+from .errors import PluginError
+
+__all__ = ["FORMULATION_GROUP", "SOLVER_GROUP", "available", "load", "formulation", "solver",
+           "clear_cache"]
+
+FORMULATION_GROUP = "lcp_basal.formulations"
+SOLVER_GROUP = "lcp_basal.solvers"
+
+
+@functools.lru_cache(maxsize=None)
+def _entry_points(group: str) -> dict:
+    eps = {}
+    for ep in entry_points(group=group):
+        eps.setdefault(ep.name, ep)
+    return eps
+
+
+@functools.lru_cache(maxsize=None)
+def _load(group: str, name: str):
+    ep = _entry_points(group)[name]
+    try:
+        return ep.load()
+    except Exception as exc:  # a broken plugin must not take the library down
+        raise PluginError(f"the {group} plugin {name!r} ({ep.value}) failed to import: "
+                          f"{type(exc).__name__}: {exc}") from exc
+
+
+def clear_cache() -> None:
+    """Forget the cached entry points (after installing a plugin in a running session)."""
+    _entry_points.cache_clear()
+    _load.cache_clear()
+
+
+def available(group: str) -> tuple[str, ...]:
+    """Names registered in ``group`` (without importing them)."""
+    return tuple(sorted(_entry_points(group)))
+
+
+def load(group: str, spec):
+    """The plugin class for ``spec``: a registered name, a class, or an instance."""
+    if not isinstance(spec, str):
+        return spec
+    eps = _entry_points(group)
+    if spec not in eps:
+        raise PluginError(f"unknown {group.split('.')[-1][:-1]} {spec!r}; registered ones are "
+                          f"{sorted(eps)} (a plugin registers under the entry-point group "
+                          f"{group!r})")
+    return _load(group, spec)
+
+
+def loadable(group: str) -> dict:
+    """Name -> class for every plugin of ``group`` that imports; broken ones are warned about."""
+    out = {}
+    for name in available(group):
+        try:
+            out[name] = _load(group, name)
+        except PluginError as exc:
+            warnings.warn(str(exc), RuntimeWarning, stacklevel=2)
+    return out
+
+
+def formulation(spec, **options):
+    """A formulation instance from a name, class or instance (options go to the class)."""
+    obj = load(FORMULATION_GROUP, spec)
+    return obj(**options) if isinstance(obj, type) else _with_options(obj, options)
+
+
+def solver(spec, **options):
+    """A solver instance from a name, class or instance (options go to the class)."""
+    obj = load(SOLVER_GROUP, spec)
+    return obj(**options) if isinstance(obj, type) else _with_options(obj, options)
+
+
+def _with_options(obj, options):
+    if not options:
+        return obj
+    from dataclasses import replace
+    return replace(obj, **options)
