@@ -1,0 +1,110 @@
+"""The ``lcp-basal`` command.
+
+::
+
+    lcp-basal run [SCENE-NAME | scene.toml] [--formulation F] [--solver S] [--cells N]
+                  [--dt DT] [--t-end T] [--out DIR]
+    lcp-basal scenes
+    lcp-basal list
+
+``run`` without a scene runs the default scene, ``parez-brittle-start``. Errors a user can fix
+(a bad scene, an unknown plugin, an incompatible pair) exit with status 2 and the message, no
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import registry
+from .errors import LcpBasalError
+
+DEFAULT_SCENE = "parez-brittle-start"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lcp-basal",
+        description="Granular surface flows over fragile and brittle erodible beds "
+                    "(Capart 2023) as time-stepped complementarity problems.")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="simulate a scene and write timeseries.csv, summary.json "
+                                   "and PNG plots")
+    r.add_argument("scene", nargs="?", default=DEFAULT_SCENE,
+                   help=f"built-in scene name or TOML file (default: {DEFAULT_SCENE})")
+    r.add_argument("--formulation", default="moving_grid", help="formulation plugin name")
+    r.add_argument("--solver", default="enumeration", help="solver plugin name")
+    r.add_argument("--cells", type=int, default=None, help="cells across the layer")
+    r.add_argument("--dt", type=float, default=None, help="time step [s]")
+    r.add_argument("--t-end", type=float, default=None, help="duration [s]")
+    r.add_argument("--out", default="lcp-basal-out", help="output directory "
+                                                           "(default: ./lcp-basal-out)")
+    r.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+    sub.add_parser("scenes", help="list the built-in scenes")
+    sub.add_parser("list", help="list formulations, solvers and the pairs that work")
+    return p
+
+
+def _run(args) -> int:
+    from .simulate import simulate
+    from .scene import get_scene
+    scene = get_scene(args.scene)
+    result = simulate(scene, formulation=args.formulation, solver=args.solver, cells=args.cells,
+                      dt=args.dt, t_end=args.t_end,
+                      progress=False if args.no_progress else None)
+    paths = result.write(args.out)
+    s = result.summary()
+    print(f"{scene.name}: {s['steps']} steps with {result.formulation}/{result.solver}, "
+          f"t_end = {s['t_end']:g} s, final h = {s['final']['h']:.6g} m, surface velocity = "
+          f"{s['final']['surface_velocity']:.6g} m/s, max residual = {s['max_residual']:.2e}")
+    for name, path in paths.items():
+        print(f"  {name:17s} {path}")
+    return 0
+
+
+def _scenes() -> int:
+    from .scene import builtin_scene, builtin_scene_names
+    for name in builtin_scene_names():
+        s = builtin_scene(name)
+        print(f"{name}\n    {s.description}\n    [{s.reference}]")
+    return 0
+
+
+def _list() -> int:
+    forms = registry.loadable(registry.FORMULATION_GROUP)
+    solvers = registry.loadable(registry.SOLVER_GROUP)
+    print("formulations:")
+    for name, cls in forms.items():
+        print(f"  {name:22s} poses {', '.join(c.__name__ for c in cls.poses)}")
+    print("solvers:")
+    for name, cls in solvers.items():
+        print(f"  {name:22s} accepts {', '.join(c.__name__ for c in cls.accepts)}")
+    print("working pairs (formulation / solver):")
+    for fname, f in forms.items():
+        for sname, s in solvers.items():
+            if any(issubclass(p, a) for p in f.poses for a in s.accepts):
+                print(f"  {fname} / {sname}")
+    return 0
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``lcp-basal`` command; returns the exit status."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            return _run(args)
+        if args.command == "scenes":
+            return _scenes()
+        return _list()
+    except LcpBasalError as exc:
+        print(f"lcp-basal: error: {exc}", file=sys.stderr)
+        partial = getattr(exc, "partial", None)
+        if partial is not None and args.command == "run":
+            partial.write(args.out)
+            print(f"lcp-basal: the partial result was written to {args.out}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
