@@ -19,8 +19,10 @@ Discrete problem (one step from ``t^n`` to ``t^{n+1} = t^n + dt``)
 -------------------------------------------------------------------
 Nodes ``eta_i = i/N``, ``i = 0..N`` (``N = cells``), ``v_N = 0``; faces ``eta_{i+1/2}`` with
 ``p_{i+1/2} = eta_{i+1/2}^{1/2}``; unknowns ``v_0..v_{N-1}`` and ``e, d`` (and ``f``), with
-``h = h^n + dt (e - d)`` and every coefficient taken at the new time (fully implicit):
-``c = c(h)``, ``a = (h - h^n)/(dt h)``, ``s_i = s(eta_i; h, theta^{n+1})``.
+``h = h^n + dt (e - d)`` and every coefficient taken at the new thickness (fully implicit):
+``c = c(h)``, ``a = (h - h^n)/(dt h)``, ``s_i = s(eta_i; h, theta^{n+1/2})``; the inclination is
+sampled at mid-step (the time loop lands on every change of theta(t), so a step change acts from
+the step after it).
 
 * interior control volumes ``[eta_i - deta/2, eta_i + deta/2]``, ``1 <= i <= N-1``:
 
@@ -305,11 +307,15 @@ class MovingGrid(Formulation):
         return self._make_state(0.0, h, u[:-1], 0.0, 0.0, "bypass", max(gb, 0.0))
 
     def pose(self, scene, state: State, t_new: float, dt: float):
-        if state.h == 0.0 and not self._driven(scene, t_new):
+        # The inclination is sampled at the middle of the step: the time loop lands on every
+        # change of the protocol, so this is the exact mean of a step change and second order on
+        # a ramp, and a change at t_k acts on the steps after t_k, not on the one ending there.
+        t_mid = t_new - 0.5 * dt
+        if state.h == 0.0 and not self._driven(scene, t_mid):
             return None
         v_n = state.u[:-1]
         return MovingGridStep(
-            v_n, state.h, dt, tan_theta=scene.tan_theta(t_new), g_perp=scene.g_perp(t_new),
+            v_n, state.h, dt, tan_theta=scene.tan_theta(t_mid), g_perp=scene.g_perp(t_mid),
             tan_phi_c=scene.tan_phi_c, tan_phi_e=scene.tan_phi_e, chi=scene.grains.chi,
             D=scene.grains.D, wall=scene.wall_coefficient, H=scene.H,
             h_scale=min(scene.grains.D, scene.H or math.inf),

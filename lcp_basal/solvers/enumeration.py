@@ -53,6 +53,10 @@ class Enumeration(Solver):
         Factor by which bracketing offsets grow.
     max_probes : int
         Bracketing probes before giving up.
+    mode_tol : float
+        Relative tolerance of the bypass test: a basal shear rate within
+        ``mode_tol * max(gmax, |u_surface|/h)`` of a bound counts as on it, so that a converged
+        steady state is reported as ``bypass`` instead of flickering with round-off.
     """
 
     name = "enumeration"
@@ -61,6 +65,7 @@ class Enumeration(Solver):
     first_offset: float = 1e-3
     growth: float = 4.0
     max_probes: int = 200
+    mode_tol: float = 1e-11
 
     def __post_init__(self):
         for k in ("rtol", "first_offset"):
@@ -99,13 +104,15 @@ class Enumeration(Solver):
 
         if hn > 0.0:
             gb = g(hn)
+            gm = p.gamma_max(hn)
+            slack = self.mode_tol * max(gm, abs(cache[hn][1][0]) / hn)
             if hn >= H:
-                if gb >= 0.0:
+                if gb >= -slack:
                     return finish(hn, "floor")
                 direction = "detrain"
-            elif gb > p.gamma_max(hn):
+            elif gb > gm + slack:
                 direction = "entrain"
-            elif gb < 0.0:
+            elif gb < -slack:
                 direction = "detrain"
             else:
                 return finish(hn, "bypass")
