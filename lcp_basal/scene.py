@@ -79,9 +79,9 @@ def _number(where: str, value: Any, *, positive: bool = False, nonnegative: bool
     if positive and x <= 0.0:
         raise SceneError(f"{where} = {x} must be > 0; give a positive value in SI units")
     if nonnegative and x < 0.0:
-        raise SceneError(f"{where} = {x} must be >= 0")
+        raise SceneError(f"{where} = {x} must be >= 0; give a non-negative value")
     if below is not None and x >= below:
-        raise SceneError(f"{where} = {x} must be < {below}")
+        raise SceneError(f"{where} = {x} must be < {below}; give a smaller value")
     return x
 
 
@@ -241,10 +241,12 @@ class Protocol:
             raise SceneError(f"protocol.schedule[0].t = {pts[0][0]} must be 0: the first point "
                              "sets the inclination at the start of the run")
         for k in range(1, len(pts)):
-            if pts[k][0] < pts[k - 1][0] + (pts[k - 1][2] if k > 1 else 0.0):
+            if pts[k][0] <= pts[k - 1][0] or \
+                    pts[k][0] < pts[k - 1][0] + (pts[k - 1][2] if k > 1 else 0.0):
                 raise SceneError(f"protocol.schedule[{k}].t = {pts[k][0]} starts before the "
                                  f"previous change has finished (t = {pts[k - 1][0]} + ramp "
-                                 f"{pts[k - 1][2]}); sort the points and space them out")
+                                 f"{pts[k - 1][2]}); sort the points by time, one per instant, and "
+                                 "space them out")
         object.__setattr__(self, "schedule", tuple(pts))
 
     @classmethod
@@ -255,7 +257,13 @@ class Protocol:
     @classmethod
     def steps(cls, points: Sequence[Sequence[float]]) -> "Protocol":
         """From ``[(t, theta_deg), ...]`` or ``[(t, theta_deg, ramp), ...]`` points."""
-        return cls(tuple((p[0], p[1], p[2] if len(p) > 2 else 0.0) for p in points))
+        pts = []
+        for k, p in enumerate(points):
+            if not isinstance(p, (tuple, list)) or len(p) not in (2, 3):
+                raise SceneError(f"protocol point {k} = {p!r} must be (t, theta_deg) or "
+                                 "(t, theta_deg, ramp), with t [s], theta_deg [deg], ramp [s]")
+            pts.append((p[0], p[1], p[2] if len(p) > 2 else 0.0))
+        return cls(tuple(pts))
 
     def theta_deg(self, t: float) -> float:
         """Inclination at time ``t`` [deg] (right-continuous at steps)."""
@@ -274,12 +282,12 @@ class Protocol:
 
     def breakpoints(self) -> tuple[float, ...]:
         """Times where theta(t) jumps or changes slope [s]; the time loop lands on them."""
-        out = []
+        out = set()
         for t0, _, ramp in self.schedule[1:]:
-            out.append(t0)
+            out.add(t0)
             if ramp > 0.0:
-                out.append(t0 + ramp)
-        return tuple(out)
+                out.add(t0 + ramp)
+        return tuple(sorted(out))
 
     def theta_deg_range(self) -> tuple[float, float]:
         """Smallest and largest inclination ever reached [deg]."""
@@ -323,7 +331,8 @@ class InitialState:
                                  "[deg] at which the initial flow is steady")
             th = _number("initial.theta_deg", self.theta_deg)
             if not 0.0 <= th < 90.0:
-                raise SceneError(f"initial.theta_deg = {th} is outside [0, 90) deg")
+                raise SceneError(f"initial.theta_deg = {th} is outside [0, 90) deg; give the "
+                                 "inclination of the initial steady flow in degrees")
             object.__setattr__(self, "theta_deg", th)
             if self.h is not None:
                 object.__setattr__(self, "h", _number("initial.h", self.h, positive=True))
@@ -380,6 +389,10 @@ class RunSettings:
         object.__setattr__(self, "cells", int(self.cells))
         st = tuple(_number(f"run.save_times[{i}]", v, nonnegative=True)
                    for i, v in enumerate(self.save_times))
+        late = [s for s in st if s > self.t_end]
+        if late:
+            raise SceneError(f"run.save_times {late} are after run.t_end = {self.t_end}; remove "
+                             "them or lengthen the run")
         object.__setattr__(self, "save_times", tuple(sorted(st)))
 
 
@@ -534,14 +547,16 @@ class Scene:
                     f"{b.tan_phi_p}: the deposit below the flow would fail (eq. 5.21), which this "
                     f"model does not describe; use theta < {math.degrees(math.atan(b.tan_phi_p)):.3f}"
                     " deg or a stronger bed")
-        if self.floor is None and self.walls is None and b.fragile:
-            if ini.state == "rest" and math.tan(math.radians(hi)) > g.tan_phi_c:
-                raise SceneError(
-                    f"ill-posed scene: a fragile bed at rest tilted to {hi} deg (tan theta = "
-                    f"{math.tan(math.radians(hi)):.4g} > tan_phi_c = {g.tan_phi_c}) with neither "
-                    "side walls nor a floor would mobilise its whole infinite depth at once (the "
-                    "thickness jumps to min(h_c/2, H) = infinity, section 5.2); add [walls] or "
-                    "[floor], make the bed brittle, or keep theta <= phi_c")
+        if self.floor is None and self.walls is None and b.fragile \
+                and math.tan(math.radians(hi)) > g.tan_phi_c:
+            # at rest or flowing, the zero-shear base of a fragile bed then leaves every depth
+            # below overstressed (tan theta > tan_phi_c everywhere, nothing to hold it)
+            raise SceneError(
+                f"ill-posed scene: a fragile bed tilted to {hi} deg (tan theta = "
+                f"{math.tan(math.radians(hi)):.4g} > tan_phi_c = {g.tan_phi_c}) with neither "
+                "side walls nor a floor would mobilise its whole infinite depth at once (the "
+                "thickness jumps to min(h_c/2, H) = infinity, section 5.2); add [walls] or "
+                "[floor], make the bed brittle, or keep theta <= phi_c")
         if ini.state == "steady":
             self._check_steady_initial()
         if ini.state == "profile" and self.H is not None and ini.y[-1] > self.H * (1 + 1e-12):
@@ -560,7 +575,10 @@ class Scene:
         gmax = float(physics.gamma_max(h, gp, self.tan_phi_e, self.tan_phi_c, self.grains.chi,
                                        self.grains.D))
         on_floor = self.H is not None and h >= self.H * (1 - 1e-12)
-        tol = 1e-9 * max(abs(gmax), 1e-12 + abs(gb))
+        # gb is a difference of O(1) terms that cancel at h = h_c: judge it against their size
+        scale = math.sqrt(gp * h) / (self.grains.chi * self.grains.D) * (
+            abs(tt - self.tan_phi_c) + self.mu_w * h / (self.W or 1.0))
+        tol = 1e-9 * max(scale, abs(gmax))
         if gb < -tol:
             raise SceneError(f"initial steady state h = {h:.6g} m at {ini.theta_deg} deg would "
                              f"need a negative basal shear rate ({gb:.4g} 1/s): it is thicker than "
@@ -568,7 +586,9 @@ class Scene:
         if not on_floor and gb > gmax + tol:
             raise SceneError(f"initial steady state h = {h:.6g} m at {ini.theta_deg} deg would "
                              f"need a basal shear rate {gb:.4g} 1/s above the bed's maximum "
-                             f"{gmax:.4g} 1/s: it would erode; give h between h_e and h_c")
+                             f"{gmax:.4g} 1/s: it would erode; give "
+                             + ("h = h_c (a fragile bed keeps gamma_b = 0)" if self.bed.fragile
+                                else "h between h_e and h_c"))
 
     def replace(self, **changes) -> "Scene":
         """A copy with some fields replaced (validated again)."""
@@ -605,7 +625,12 @@ def _protocol_from_dict(p: Mapping) -> Protocol:
         raise SceneError("[protocol] needs exactly one of theta_deg (a constant inclination "
                          "[deg]) or schedule (a list of {t, theta_deg, ramp} points)")
     if "theta_deg" in p:
-        return Protocol.constant(p["theta_deg"])
+        th = _number("protocol.theta_deg", p["theta_deg"])
+        if not 0.0 <= th < 90.0:
+            raise SceneError(f"protocol.theta_deg = {th} is outside [0, 90) deg; the model "
+                             "describes flows down a slope of 0 <= theta < 90 deg (reverse slopes "
+                             "are not modelled)")
+        return Protocol.constant(th)
     sched = p["schedule"]
     if not isinstance(sched, (list, tuple)):
         raise SceneError(f"protocol.schedule = {sched!r} must be a list of tables "

@@ -387,11 +387,11 @@ MALFORMED = [
      r"inclination 44\.0 deg has tan theta = 0\.9657 >= bed\.tan_phi_p = 0\.9656"),
     # ill-posed: a fragile bed mobilised to infinite depth
     ("fragile-rest-no-walls-no-floor", _set(**NO_WALLS_FLOOR),
-     r"ill-posed scene: a fragile bed at rest tilted to 41\.4 deg .* > tan_phi_c = 0\.55\) with "
+     r"ill-posed scene: a fragile bed tilted to 41\.4 deg .* > tan_phi_c = 0\.55\) with "
      r"neither side walls nor a floor would mobilise its whole infinite depth at once \(the "
      r"thickness jumps to min\(h_c/2, H\) = infinity.*add \[walls\] or \[floor\]"),
     ("fragile-rest-tilted-later", _set(**NO_WALLS_FLOOR, protocol=SCHED((0.0, 20.0), (3.0, 35.0))),
-     r"ill-posed scene: a fragile bed at rest tilted to 35\.0 deg"),
+     r"ill-posed scene: a fragile bed tilted to 35\.0 deg"),
     # inclination protocol
     ("theta-90", _set(protocol__theta_deg=90.0),
      r"theta_deg = 90\.0 is outside \[0, 90\) deg; the model describes flows down a slope"),
@@ -562,11 +562,6 @@ def test_below_threshold_fragile_bed_without_walls_or_floor_is_fine():
           protocol=Protocol.constant(17.0))
 
 
-@pytest.mark.xfail(strict=True, reason="scene.py refuses only the 'rest' start of a fragile bed "
-                   "with neither walls nor floor above tan_phi_c; a flowing 'profile' start over "
-                   "the same bottomless fragile bed is just as ill-posed (the bed below the zero-"
-                   "shear base is overstressed at every depth, so h jumps to infinity) but is "
-                   "accepted")
 def test_fragile_profile_start_without_walls_or_floor_is_ill_posed():
     with pytest.raises(SceneError, match=r"ill-posed"):
         Scene(grains=Grains(0.26, 1.51, 0.1), bed=Bed("fragile"), protocol=Protocol.constant(17.0),
@@ -768,11 +763,6 @@ def test_scenes_are_frozen():
 FRAGILE_STEADY_ANGLES = [round(21.0 + 0.1 * k, 1) for k in range(111)]
 
 
-@pytest.mark.xfail(strict=True, reason="scene.py bug: Scene._check_steady_initial uses the "
-                   "tolerance 1e-9*max(|gmax|, 1e-12+|gb|); over a fragile bed gmax = 0, so a "
-                   "steady state at its own default thickness h_c (gb = 0 up to ~1e-14 rounding) "
-                   "is refused as 'would detrain' or 'would erode' at many inclinations "
-                   "(e.g. 24.0, 25.0, 28.2 deg for the Columbia parameters)")
 def test_fragile_steady_state_at_h_c_is_accepted_at_every_inclination():
     base = builtin_scene("columbia-decelerating")
     refused = []
