@@ -75,15 +75,17 @@ class Formulation(abc.ABC):
     def pose(self, scene, state: State, t_new: float, dt: float):
         """The problem of the step from ``state`` to ``t_new = state.t + dt``.
 
-        Returns ``None`` when there is nothing to solve (a bed at rest below its threshold).
+        Returns ``None`` when there is nothing for a solver to do (a bed at rest below its
+        threshold, or a step the formulation takes itself): :meth:`advance` then gives the state.
         """
 
     @abc.abstractmethod
     def read(self, scene, state: State, problem, solution, t_new: float) -> State:
         """The state at ``t_new`` from the solved problem."""
 
-    def rest(self, scene, state: State, t_new: float) -> State:
-        """The state at ``t_new`` when ``pose`` returned ``None`` (the column stays at rest)."""
+    def advance(self, scene, state: State, t_new: float, dt: float) -> State:
+        """The state at ``t_new`` when ``pose`` returned ``None``; by default the column stays
+        at rest."""
         from dataclasses import replace
         return replace(state, t=t_new, e=0.0, d=0.0, mode="rest")
 

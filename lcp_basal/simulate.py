@@ -98,7 +98,7 @@ def simulate(scene: Scene | str, formulation="moving_grid", solver="enumeration"
             t_new, step = float(times[k]), float(times[k] - times[k - 1])
             problem = form.pose(scene, state, t_new, step)
             if problem is None:
-                new = form.rest(scene, state, t_new)
+                new = form.advance(scene, state, t_new, step)
                 _record(stats, "solved", 0, 0.0, 0.0, 0.0, 0.0)
             else:
                 t0 = time.perf_counter()
