@@ -67,21 +67,26 @@ above ``h_arrest``) ends at ``h = 0`` with ``v = 0``; at ``h <= 0`` the momentum
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import lapack
 
 from lcp_basal import physics
 from lcp_basal.formulation import Formulation, State
-from lcp_basal.problems import ThicknessStep
+from lcp_basal.problems import ParametricMCP, ThicknessStep
 
 __all__ = ["MovingGrid", "MovingGridStep"]
 
 
-class MovingGridStep(ThicknessStep):
+class MovingGridStep(ParametricMCP, ThicknessStep):
     """One backward-Euler step of the moving-grid formulation (see the module docstring).
+
+    It is both a :class:`~lcp_basal.problems.ThicknessStep` (for the exact ``enumeration``
+    solver) and a :class:`~lcp_basal.problems.ParametricMCP` whose ``F(z, p)`` CasADi can trace
+    once per structure (``N``, bed kind, floor, start from rest) for ``casadi_newton``.
 
     Parameters
     ----------
@@ -120,7 +125,7 @@ class MovingGridStep(ThicknessStep):
         N = self.N
         self.deta = 1.0 / N
         self.eta = np.arange(N) * self.deta
-        self.p = np.sqrt((np.arange(N) + 0.5) * self.deta)  # p_{i+1/2}, i = 0..N-1
+        self.p_face = np.sqrt((np.arange(N) + 0.5) * self.deta)  # p_{i+1/2}, i = 0..N-1
         self.G = g_perp * (tan_theta - tan_phi_c)
         self.free_rate = self.fragile and H is None
         n_pairs = 1 if self.free_rate else (2 if H is None else 3)
@@ -128,7 +133,12 @@ class MovingGridStep(ThicknessStep):
         ub = np.full(N + n_pairs, np.inf)
         if not self.free_rate:
             lb[N:] = 0.0
-        super().__init__(self._F, lb, ub)
+        p = np.concatenate((self.v_n, [self.h_n, self.dt, tan_theta, g_perp, tan_phi_c,
+                                       tan_phi_e, chi, D, wall, 0.0 if H is None else H,
+                                       self.ell, h_arrest]))
+        structure = ("moving_grid", N, self.free_rate, H is not None, self.from_rest)
+        super().__init__(_symbolic_residual(structure), lb, ub, p, structure=structure)
+        self.F = self._F  # numpy evaluation for the core's residuals (same equations)
 
     n_velocities = property(lambda self: self.N)
 
@@ -146,7 +156,7 @@ class MovingGridStep(ThicknessStep):
         N, dt, de = self.N, self.dt, self.deta
         c, a = self._coefficients(h)
         k = dt * c / de ** 2
-        pw = self.p  # p_{i+1/2}
+        pw = self.p_face  # p_{i+1/2}
         pe = np.concatenate(([0.0], pw[:-1]))  # p_{i-1/2}, zero flux at the surface
         adv = dt * a * self.eta / (2.0 * de)
         diag = 1.0 + k * (pe + pw)
@@ -177,7 +187,7 @@ class MovingGridStep(ThicknessStep):
         vln = 0.0 if self.from_rest else self.v_n[-1]
         w = 1.0 - 0.25 * de
         bracket = self._source(w, h_new) - a * w * vl / de - (vl - vln) / (4.0 * self.dt)
-        Fb = -self.p[-1] * vl / de - 0.5 * de / c * bracket
+        Fb = -self.p_face[-1] * vl / de - 0.5 * de / c * bracket
         return -Fb / h_new
 
     def gamma_max(self, h_new: float) -> float:
@@ -354,3 +364,56 @@ def _classify(problem: MovingGridStep, v, h) -> str:
     if dh < -scale:
         return "detrain"
     return "bypass"
+
+
+@functools.lru_cache(maxsize=None)
+def _symbolic_residual(structure):
+    """``F(z, p)`` of :class:`MovingGridStep` for CasADi symbols (one function per structure).
+
+    The same equations as :meth:`MovingGridStep._F`, written with CasADi operations so that
+    ``casadi_newton`` can trace them and differentiate them automatically; a test checks that
+    both agree to round-off at random points.
+    """
+    _, N, free_rate, has_floor, from_rest = structure
+
+    def F(z, p):
+        import casadi as ca
+        de = 1.0 / N
+        eta = ca.DM(np.arange(N) * de)
+        pw = ca.DM(np.sqrt((np.arange(N) + 0.5) * de))
+        pe = ca.DM(np.concatenate(([0.0], np.sqrt((np.arange(N - 1) + 0.5) * de))))
+        e0 = ca.DM(np.eye(N, 1).ravel())
+        eta_src = ca.DM(np.concatenate(([0.25 * de], np.arange(1, N) * de)))
+        v_n = p[0:N]
+        h_n, dt, tt, gp, tpc, tpe, chi, D, wall, H, ell, h_arrest = (p[N + i] for i in range(12))
+        v = z[0:N]
+        sigma = z[N] if free_rate else z[N] - z[N + 1]
+        h = ca.fmax(h_n + dt * sigma, h_arrest)
+        c = chi * D * ca.sqrt(gp) / h ** 1.5
+        a = 0.0 if from_rest else (h - h_n) / (dt * h)
+        k = dt * c / de ** 2
+        adv = dt * a * eta / (2.0 * de)
+        diag = 1.0 + k * (pe + pw) + e0 * (k * pw[0] + dt * a / 4.0)
+        lower = -k * pe + adv
+        upper = -k * pw - adv + e0 * (-k * pw[0] - dt * a / 4.0)
+        v_prev = ca.vertcat(0.0, v[0:N - 1])
+        v_next = ca.vertcat(v[1:N], 0.0)
+        G = gp * (tt - tpc)
+        src = G - 2.0 * wall * gp * h * eta_src
+        vn_eff = 0.0 * v_n if from_rest else v_n
+        rows = diag * v + lower * v_prev + upper * v_next - (vn_eff + dt * src)
+        vl = v[N - 1]
+        vln = 0.0 if from_rest else v_n[N - 1]
+        w = 1.0 - 0.25 * de
+        bracket = (G - 2.0 * wall * gp * h * w) - a * w * vl / de - (vl - vln) / (4.0 * dt)
+        Fb = -float(np.sqrt((N - 0.5) * de)) * vl / de - 0.5 * de / c * bracket
+        gb = -Fb / h
+        if free_rate:
+            return ca.vertcat(rows, ell * gb)
+        gm = (tpe - tpc) / (chi * D) * ca.sqrt(gp * h)
+        if has_floor:
+            return ca.vertcat(rows, ell * (gm - gb) + z[N + 2], ell * gb, (H - h) / dt)
+        return ca.vertcat(rows, ell * (gm - gb), ell * gb)
+
+    F.__qualname__ = f"moving_grid_residual{structure[1:]}"
+    return F

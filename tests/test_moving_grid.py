@@ -307,3 +307,26 @@ def test_profiles_are_saved_at_requested_times():
 def test_cells_validation():
     with pytest.raises(ValueError, match="cells = 2 must be an integer >= 4"):
         MovingGrid(cells=2)
+
+
+@pytest.mark.parametrize("name", ["parez-brittle-start", "trento-brittle-start", "parez-stop",
+                                  "columbia-fragile-start"])
+def test_symbolic_residual_equals_numpy_residual(name):
+    """The CasADi F(z, p) traced by casadi_newton is the same map as the numpy F."""
+    ca = pytest.importorskip("casadi")
+    from lcp_basal.solvers.enumeration import Enumeration
+    scene = lcp_basal.builtin_scene(name)
+    form = MovingGrid(cells=16)
+    state = form.initial_state(scene)
+    rng = np.random.default_rng(7)
+    for k in range(3):  # the first step (from rest for some scenes) and two after it
+        t = state.t + 0.01
+        prob = form.pose(scene, state, t, 0.01)
+        sol = Enumeration().solve(prob)
+        zs, ps = ca.SX.sym("z", prob.n), ca.SX.sym("p", prob.p.size)
+        fun = ca.Function("F", [zs, ps], [prob.F_p(zs, ps)])
+        for z in (sol.z, sol.z * (1 + 0.05 * rng.standard_normal(prob.n))):
+            a = np.array(fun(z, prob.p)).ravel()
+            b = prob.F(z)
+            assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(b)))
+        state = form.read(scene, state, prob, sol, t)
