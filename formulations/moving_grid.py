@@ -57,7 +57,8 @@ without seeding.
 
 MCP view and scaling
 --------------------
-``z = [v_0..v_{N-1}, e, d (, phi)]``, momentum rows multiplied by ``dt`` (units m/s), shear-rate
+``z = [v_0..v_{N-1}, e, d (, phi)]``, momentum rows multiplied by ``dt`` and divided by their
+diagonal (units m/s: the residual of a row is a velocity error, whatever ``N``), shear-rate
 rows multiplied by a length ``ell`` (units m/s), the floor multiplier ``phi = ell f`` paired with
 ``(H - h)/dt``. A fragile bed without floor has a free ``s = dh/dt`` instead of ``e, d`` and the
 single equation ``ell gamma_b = 0``. A layer that arrests within the step (no detrainment root
@@ -233,7 +234,7 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
             Av = diag * v
             Av[1:] += lower[1:] * v[:-1]
             Av[:-1] += upper[:-1] * v[1:]
-            F[:N] = Av - rhs
+            F[:N] = (Av - rhs) / diag
             gb = self.basal_shear_rate(v, h)
             gm = self.gamma_max(h)
         if self.free_rate:
@@ -401,7 +402,7 @@ def _symbolic_residual(structure):
         G = gp * (tt - tpc)
         src = G - 2.0 * wall * gp * h * eta_src
         vn_eff = 0.0 * v_n if from_rest else v_n
-        rows = diag * v + lower * v_prev + upper * v_next - (vn_eff + dt * src)
+        rows = (diag * v + lower * v_prev + upper * v_next - (vn_eff + dt * src)) / diag
         vl = v[N - 1]
         vln = 0.0 if from_rest else v_n[N - 1]
         w = 1.0 - 0.25 * de
