@@ -498,10 +498,20 @@ class MLCP:
         return self.as_mcp().residuals(z)
 
     def equality_block_condition(self) -> float:
-        """Condition number of the equality block ``A`` (inf if singular)."""
+        """Condition number of the equality block ``A`` after row/column equilibration.
+
+        Diagonal scalings do not change which ``A`` is invertible nor the Schur complement, but
+        circuit models mix units (entries from 1e-12 to 1e4 in the Buck converter files), so
+        the raw condition number would call a well-posed block singular. ``inf`` if singular.
+        """
         if self.n_free == 0:
             return 1.0
-        A = self.blocks()[0]
+        A = self.blocks()[0].copy()
+        for _ in range(20):     # Ruiz equilibration in the max norm
+            r, c = np.sqrt(np.abs(A).max(axis=1)), np.sqrt(np.abs(A).max(axis=0))
+            if np.any(r == 0) or np.any(c == 0):
+                return float("inf")
+            A = A / r[:, None] / c[None, :]
         with np.errstate(all="ignore"):
             c = np.linalg.cond(A)
         return float(c) if np.isfinite(c) else float("inf")

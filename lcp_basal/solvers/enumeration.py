@@ -22,18 +22,33 @@ old thickness, which is the physical branch when several exist.
 
 It is exact up to the root-finding tolerance, hence the reference against which the other
 solvers are checked.
+
+Small linear problems (LCP, MLCP, box MCP, QP through its KKT system)
+---------------------------------------------------------------------
+The same solver enumerates the complementary bases of the box-MCP view
+(:func:`lcp_basal.problems.mcp_view`): every component is at its lower bound, at its upper bound
+or "interior" (``F_i = 0``; free components are always interior), which gives ``2^n`` bases for
+an LCP and ``2^m`` for an MLCP with ``m`` pairs. For each basis the interior components solve
+``M_II z_I = -(q_I + M_IB z_B)`` (LU after an equilibration); the basis is accepted when ``z_I``
+lies in its bounds and each bound component has ``F`` of the right sign. A basis whose system is
+singular (``rcond < singular_rcond``) is decided by a linear feasibility problem instead (HiGHS),
+so the search is complete: when no basis is accepted the problem has no solution
+(:attr:`Status.NO_SOLUTION`). Bases are tried with the fewest interior components first; the
+first accepted one is returned. Problems with more than ``max_bases`` bases are refused.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+import itertools
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import brentq
 
-from ..problems import ThicknessStep
+from ..errors import UnsupportedProblem
+from ..problems import LCP, MLCP, QP, LinearMCP, ThicknessStep, mcp_view, residuals_of
 from .base import Solution, Solver, Status
 
 __all__ = ["Enumeration"]
@@ -57,15 +72,26 @@ class Enumeration(Solver):
         Relative tolerance of the bypass test: a basal shear rate within
         ``mode_tol * max(gmax, |u_surface|/h)`` of a bound counts as on it, so that a converged
         steady state is reported as ``bypass`` instead of flickering with round-off.
+    max_bases : int
+        Largest number of complementary bases enumerated for a linear problem (4096: an LCP
+        with n = 12); larger problems raise :class:`~lcp_basal.errors.UnsupportedProblem`.
+    feas_tol : float
+        Relative tolerance of the bound and sign checks of a basis.
+    singular_rcond : float
+        Reciprocal condition number below which a basis system counts as singular (decided by
+        a linear feasibility problem instead of a solve).
     """
 
     name = "enumeration"
-    accepts = (ThicknessStep,)
+    accepts = (ThicknessStep, LCP, MLCP, LinearMCP, QP)
     rtol: float = 4e-15
     first_offset: float = 1e-3
     growth: float = 4.0
     max_probes: int = 200
     mode_tol: float = 1e-11
+    max_bases: int = 4096
+    feas_tol: float = 1e-10
+    singular_rcond: float = 1e-12
 
     def __post_init__(self):
         for k in ("rtol", "first_offset"):
@@ -73,8 +99,26 @@ class Enumeration(Solver):
                 raise ValueError(f"Enumeration.{k} = {getattr(self, k)!r} must be > 0")
         if not self.growth > 1:
             raise ValueError(f"Enumeration.growth = {self.growth!r} must be > 1")
+        if not (isinstance(self.max_bases, int) and self.max_bases > 0):
+            raise ValueError(f"Enumeration.max_bases = {self.max_bases!r} must be a positive "
+                             "integer")
+        for k in ("feas_tol", "singular_rcond"):
+            if not 0 < getattr(self, k) < 1:
+                raise ValueError(f"Enumeration.{k} = {getattr(self, k)!r} must be in (0, 1)")
 
-    def _solve(self, p: ThicknessStep, warm_start) -> Solution:
+    def solve(self, problem, warm_start=None) -> Solution:
+        """Solve and attach the core's residuals (with the dual, for a QP)."""
+        if isinstance(problem, QP) and self.supports(problem):
+            sol = self._solve(problem, warm_start)
+            return replace(sol, residuals=residuals_of(problem, sol.z, sol.info))
+        return super().solve(problem, warm_start)
+
+    def _solve(self, p, warm_start) -> Solution:
+        if not isinstance(p, ThicknessStep):
+            return self._solve_bases(p)
+        return self._solve_thickness(p, warm_start)
+
+    def _solve_thickness(self, p: ThicknessStep, warm_start) -> Solution:
         t0 = time.perf_counter()
         evals = [0]
         cache: dict[float, tuple[float, np.ndarray]] = {}
@@ -163,3 +207,122 @@ class Enumeration(Solver):
             hi, off = lo, min(off * self.growth, 0.5 * lo)
         # no root above the arrest thickness: the layer stops within this step
         return finish(0.0, "rest")
+
+    # ---------------------------------------------------------------------------------------
+    # complementary bases of a linear box MCP
+    # ---------------------------------------------------------------------------------------
+    def _solve_bases(self, problem) -> Solution:
+        t0 = time.perf_counter()
+        view = mcp_view(problem)
+        mcp = view.problem
+        if not isinstance(mcp, LinearMCP):
+            raise UnsupportedProblem(
+                f"solver 'enumeration' enumerates bases of linear problems only, not a "
+                f"{type(mcp).__name__} with a general F; use casadi_newton")
+        M = mcp.M.toarray() if hasattr(mcp.M, "toarray") else np.asarray(mcp.M, dtype=float)
+        q, lb, ub = mcp.q, mcp.lb, mcp.ub
+        n = q.size
+        lo, hi = np.isfinite(lb), np.isfinite(ub)
+        fixed = lo & hi & (lb == ub)
+        # states per component: -1 at lb, +1 at ub, 0 interior
+        states = [(-1,) if fixed[i] else
+                  (0,) if not (lo[i] or hi[i]) else
+                  ((-1, 0) if not hi[i] else (1, 0) if not lo[i] else (-1, 1, 0))
+                  for i in range(n)]
+        count = 1
+        for st in states:
+            count *= len(st)
+        if count > self.max_bases:
+            raise UnsupportedProblem(
+                f"solver 'enumeration' would enumerate {count} complementary bases for this "
+                f"{type(problem).__name__} (n = {n}), more than max_bases = {self.max_bases}; "
+                "use lemke or casadi_newton, or raise max_bases")
+        scale = 1.0 + np.abs(M).max(initial=0.0) + np.abs(q).max(initial=0.0)
+        optional = [i for i in range(n) if 0 in states[i] and len(states[i]) > 1]
+        always = [i for i in range(n) if states[i] == (0,)]
+        tried = singular = 0
+        for k in range(len(optional) + 1):
+            for inner in itertools.combinations(optional, k):
+                I = np.array(sorted(always + list(inner)), dtype=int)
+                Bset = np.setdiff1d(np.arange(n), I)
+                bound_choices = [tuple(s for s in states[i] if s != 0) for i in Bset]
+                for choice in itertools.product(*bound_choices):
+                    tried += 1
+                    choice = np.array(choice, dtype=int)
+                    zB = np.where(choice < 0, lb[Bset], ub[Bset]) if Bset.size else np.zeros(0)
+                    z, was_singular = self._basis(M, q, lb, ub, I, Bset, choice, zB, scale)
+                    singular += was_singular
+                    if z is not None:
+                        zz, info = view.lift(z)
+                        info.update(bases_tried=tried, singular_bases=singular,
+                                    interior=I.tolist())
+                        nat = residuals_of(problem, zz, info).natural
+                        status, msg = Status.SOLVED, f"basis {tried} of {count} accepted"
+                        if not nat <= self.tol * scale:
+                            status = Status.FAILED
+                            msg += (f", but its natural-map residual {nat:.3g} exceeds "
+                                    f"tol * scale = {self.tol * scale:.3g}")
+                        return Solution(z=zz, status=status, message=msg, iterations=tried,
+                                        solve_time=time.perf_counter() - t0, info=info)
+        z, info = view.lift(np.zeros(n))
+        return Solution(z=np.full(z.size, np.nan), status=Status.NO_SOLUTION,
+                        message=f"none of the {count} complementary bases yields a solution "
+                                f"({singular} singular ones decided by linear feasibility)",
+                        iterations=tried, solve_time=time.perf_counter() - t0,
+                        info={**info, "bases_tried": tried, "singular_bases": singular})
+
+    def _basis(self, M, q, lb, ub, I, Bset, choice, zB, scale):
+        """The solution of one basis (or None), and whether its system was singular."""
+        from scipy.linalg import lapack
+        n = q.size
+        z = np.zeros(n)
+        z[Bset] = zB
+        singular = False
+        if I.size:
+            rhs = -(q[I] + M[np.ix_(I, Bset)] @ zB)
+            A = M[np.ix_(I, I)]
+            r = np.abs(A).max(axis=1)
+            c = np.abs(A / np.where(r > 0, r, 1.0)[:, None]).max(axis=0)
+            if np.any(r == 0) or np.any(c == 0):
+                singular = True
+            else:
+                As = A / r[:, None] / c[None, :]
+                lu, piv, info = lapack.dgetrf(As)
+                rcond = 0.0
+                if info == 0:
+                    rcond, _ = lapack.dgecon(lu, np.abs(As).sum(axis=0).max(), norm="1")
+                if info != 0 or rcond < self.singular_rcond:
+                    singular = True
+                else:
+                    y, _ = lapack.dgetrs(lu, piv, rhs / r)
+                    z[I] = y / c
+            if singular:
+                zI = self._feasible(M, q, lb, ub, I, Bset, choice, zB)
+                if zI is None:
+                    return None, True
+                z[I] = zI
+        tz = self.feas_tol * (1.0 + np.abs(z))
+        if np.any(z < lb - tz) or np.any(z > ub + tz):
+            return None, singular
+        w = M @ z + q
+        tw = self.feas_tol * scale * (1.0 + np.abs(z).max(initial=0.0))
+        wB = w[Bset]
+        if np.any((choice < 0) & (wB < -tw)) or np.any((choice > 0) & (wB > tw)):
+            return None, singular
+        return np.clip(z, lb, ub), singular
+
+    @staticmethod
+    def _feasible(M, q, lb, ub, I, Bset, choice, zB):
+        """A point of a singular basis by linear feasibility (HiGHS), or None."""
+        from scipy.optimize import linprog
+        cB = q[Bset] + M[np.ix_(Bset, Bset)] @ zB
+        sign = np.where(choice < 0, -1.0, 1.0)        # at lb: -w <= 0; at ub: w <= 0
+        kw = {}
+        if Bset.size:
+            kw = dict(A_ub=sign[:, None] * M[np.ix_(Bset, I)], b_ub=-sign * cB)
+        bounds = [(lb[i] if np.isfinite(lb[i]) else None, ub[i] if np.isfinite(ub[i]) else None)
+                  for i in I]
+        res = linprog(np.zeros(I.size), A_eq=M[np.ix_(I, I)],
+                      b_eq=-(q[I] + M[np.ix_(I, Bset)] @ zB), bounds=bounds, method="highs",
+                      **kw)
+        return res.x if res.status == 0 else None

@@ -1,0 +1,225 @@
+"""Lemke's complementary pivoting method with a lexicographic (degenerate-safe) ratio test.
+
+Lemke solves ``0 <= z ⊥ w = M z + q >= 0`` by pivoting on the augmented system
+
+    w - M z - d z0 = q,        w, z, z0 >= 0,   w_i z_i = 0,
+
+with a covering vector ``d > 0``. It starts from ``w = q + d z0`` with the smallest ``z0`` that
+makes ``w >= 0`` and then follows the almost-complementary path: the complement of the variable
+that just left the basis enters. It stops with a solution when ``z0`` leaves, or on a *secondary
+ray* when the entering column has no positive entry.
+
+Degeneracy (ties in the ratio test) is resolved lexicographically: the leaving row minimises the
+row ``[b_i, (B^-1)_i] / col_i`` in lexicographic order, which keeps every row of
+``[b, B^-1]`` lexicographically positive, so no basis repeats and the method terminates.
+
+Ray termination is never reported as a solution. It *proves* infeasibility when ``M`` is
+copositive-plus, which includes every positive semidefinite ``M`` (``z'Mz >= 0``); this
+solver reports :attr:`Status.NO_SOLUTION` only in that case and :attr:`Status.FAILED` otherwise.
+A P-matrix ``M`` never ray-terminates.
+
+MLCPs, box MCPs and QPs are solved through an exact LCP view
+(:func:`lcp_basal.problems.lcp_view`): the Schur complement of an invertible equality block, or
+the split ``u = u+ - u-`` of free variables otherwise (``mlcp="auto"``).
+
+At the end the basic solution is *polished*: with ``alpha`` the basic ``z``, the system
+``M[alpha, alpha] z_alpha = -q_alpha`` is solved directly (plus one refinement step) and kept
+when it lowers the natural-map residual. The tableau is refactorised from the basis every
+``refactor_every`` pivots to bound round-off drift.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..problems import LCP, MLCP, QP, LinearMCP, is_monotone, lcp_view, residuals_of
+from .base import Solution, Solver, Status
+
+__all__ = ["Lemke"]
+
+
+@dataclass(frozen=True)
+class Lemke(Solver):
+    """Lemke's method (lexicographic) for LCPs, and MLCPs / box MCPs / QPs through an LCP view.
+
+    Parameters
+    ----------
+    tol : float
+        Natural-map residual below which the (polished) result counts as solved.
+    max_iter : int
+        Maximum number of pivots (Lemke is exponential in the worst case: 2^n - 1 pivots on
+        Murty's example).
+    pivot_tol : float
+        Entries of the entering column below ``pivot_tol * max|col|`` count as zero.
+    tie_tol : float
+        Ratios within ``tie_tol`` (relative) of the minimum are ties in the lexicographic test.
+    covering : tuple of float, optional
+        The covering vector ``d > 0`` (default all ones).
+    refactor_every : int
+        Recompute the tableau from the basis after this many pivots.
+    mlcp : {"auto", "schur", "split"}
+        Reduction of an MLCP (and of a QP's KKT system) to an LCP.
+    """
+
+    name = "lemke"
+    accepts = (LCP, MLCP, LinearMCP, QP)
+    tol: float = 1e-9
+    max_iter: int = 10_000
+    pivot_tol: float = 1e-10
+    tie_tol: float = 1e-9
+    covering: tuple | None = None
+    refactor_every: int = 50
+    mlcp: str = "auto"
+
+    def __post_init__(self):
+        if not self.tol > 0:
+            raise ValueError(f"Lemke.tol = {self.tol!r} must be > 0")
+        if not (isinstance(self.max_iter, int) and self.max_iter > 0):
+            raise ValueError(f"Lemke.max_iter = {self.max_iter!r} must be a positive integer")
+        for k in ("pivot_tol", "tie_tol"):
+            if not 0 < getattr(self, k) < 1:
+                raise ValueError(f"Lemke.{k} = {getattr(self, k)!r} must be in (0, 1)")
+        if not (isinstance(self.refactor_every, int) and self.refactor_every > 0):
+            raise ValueError(f"Lemke.refactor_every = {self.refactor_every!r} must be a "
+                             "positive integer")
+        if self.mlcp not in ("auto", "schur", "split"):
+            raise ValueError(f"Lemke.mlcp = {self.mlcp!r}; choose 'auto', 'schur' or 'split'")
+        if self.covering is not None:
+            object.__setattr__(self, "covering", tuple(float(c) for c in self.covering))
+            if not all(c > 0 for c in self.covering):
+                raise ValueError("Lemke.covering must be a vector of positive numbers")
+
+    def solve(self, problem, warm_start=None) -> Solution:
+        """Solve and attach the core's residuals (with the dual, for a QP)."""
+        if isinstance(problem, QP) and self.supports(problem):
+            sol = self._solve(problem, warm_start)
+            return replace(sol, residuals=residuals_of(problem, sol.z, sol.info))
+        return super().solve(problem, warm_start)
+
+    def _solve(self, problem, warm_start) -> Solution:
+        t0 = time.perf_counter()
+        view = lcp_view(problem, self.mlcp)
+        lcp = view.problem
+        t1 = time.perf_counter()
+        y, status, message, pivots = self._lemke(lcp)
+        z, info = view.lift(y)
+        info = {**info, "pivots": pivots, "lcp_size": lcp.n}
+        if status is Status.SOLVED:
+            nat = residuals_of(problem, z, info).natural
+            if not nat <= self.tol:
+                status = Status.FAILED
+                message = (f"Lemke terminated with z0 = 0 but the natural-map residual is "
+                           f"{nat:.3g} > tol = {self.tol:.3g} (round-off in the pivots)")
+        return Solution(z=z, status=status, message=message, iterations=pivots,
+                        setup_time=t1 - t0, solve_time=time.perf_counter() - t1, info=info)
+
+    # ---------------------------------------------------------------------------------------
+    def _lemke(self, lcp: LCP):
+        M = lcp.M.toarray() if hasattr(lcp.M, "toarray") else np.asarray(lcp.M, dtype=float)
+        q = lcp.q
+        n = q.size
+        if n == 0 or np.all(q >= 0.0):
+            return np.zeros(n), Status.SOLVED, "q >= 0: z = 0 solves", 0
+        d = np.ones(n) if self.covering is None else np.asarray(self.covering, dtype=float)
+        if d.size != n:
+            raise ValueError(f"Lemke.covering has {d.size} entries; this LCP has n = {n}")
+        # columns: w_0..w_{n-1}, z_0..z_{n-1}, z0 (index 2n); the system is C x = q
+        C = np.hstack([np.eye(n), -M, -d[:, None]])
+        basis = np.arange(n)                      # w basic
+        Binv = np.eye(n)
+        b = q.copy()
+        # first pivot: z0 enters, the row with the lexicographically smallest [q_i, e_i]/d_i
+        # leaves (makes every row of [b, B^-1] lexicographically positive)
+        r = self._lexmin(np.arange(n), b, Binv, d, self.tie_tol)
+        entering = 2 * n
+        pivots = 0
+        while True:
+            col = Binv @ C[:, entering]
+            Binv, b = self._pivot(Binv, b, col, r)
+            leaving = basis[r]
+            basis[r] = entering
+            pivots += 1
+            if pivots % self.refactor_every == 0:
+                Binv = np.linalg.inv(C[:, basis])
+                b = Binv @ q
+            if leaving == 2 * n:
+                break
+            entering = leaving + n if leaving < n else leaving - n   # the complement enters
+            col = Binv @ C[:, entering]
+            scale = float(np.max(np.abs(col)))
+            rows = np.flatnonzero(col > self.pivot_tol * max(scale, 1e-300))
+            if rows.size == 0:
+                y = self._basic_z(basis, b, n)
+                if is_monotone(M):
+                    return (y, Status.NO_SOLUTION,
+                            "secondary ray: M is positive semidefinite (copositive-plus), so "
+                            "the LCP has no solution", pivots)
+                return (y, Status.FAILED,
+                        "secondary ray (Lemke cannot continue); M is not positive "
+                        "semidefinite, so this does not prove that no solution exists -- try "
+                        "enumeration (small n) or casadi_newton", pivots)
+            if pivots >= self.max_iter:
+                return (self._basic_z(basis, b, n), Status.MAX_ITERATIONS,
+                        f"{pivots} pivots without reaching a solution", pivots)
+            r = self._lexmin(rows, b, Binv, col, self.tie_tol)
+        z = self._basic_z(basis, b, n)
+        return self._polish(M, q, z, basis, n), Status.SOLVED, "z0 left the basis", pivots
+
+    @staticmethod
+    def _pivot(Binv, b, col, r):
+        piv = col[r]
+        Binv = Binv.copy()
+        b = b.copy()
+        Binv[r] /= piv
+        b[r] /= piv
+        others = np.arange(col.size) != r
+        f = col[others][:, None]
+        Binv[others] -= f * Binv[r]
+        b[others] -= f[:, 0] * b[r]
+        return Binv, b
+
+    @staticmethod
+    def _lexmin(rows, b, Binv, denom, tie_tol):
+        """Row of ``rows`` minimising ``[b_i, Binv_i] / denom_i`` lexicographically.
+
+        Values within ``tie_tol`` times the largest entry of the candidate rows are ties, so
+        round-off never decides between rows that are tied in exact arithmetic.
+        """
+        cand = np.asarray(rows)
+        mag = np.maximum(np.abs(b[cand]), np.abs(Binv[cand]).max(axis=1)) / denom[cand]
+        tol = tie_tol * max(float(np.max(np.abs(mag))), 1e-300)
+        for j in range(-1, Binv.shape[1]):
+            vals = (b[cand] if j < 0 else Binv[cand, j]) / denom[cand]
+            cand = cand[vals <= vals.min() + tol]
+            if cand.size == 1:
+                break
+        return int(cand[0])
+
+    @staticmethod
+    def _basic_z(basis, b, n):
+        z = np.zeros(n)
+        for i, v in enumerate(basis):
+            if n <= v < 2 * n:
+                z[v - n] = max(b[i], 0.0)
+        return z
+
+    def _polish(self, M, q, z, basis, n):
+        alpha = np.array(sorted(v - n for v in basis if n <= v < 2 * n), dtype=int)
+        if alpha.size == 0:
+            return z
+
+        def nat(x):
+            return float(np.max(np.abs(x - np.maximum(x - (M @ x + q), 0.0))))
+
+        try:
+            Ma = M[np.ix_(alpha, alpha)]
+            za = np.linalg.solve(Ma, -q[alpha])
+            za += np.linalg.solve(Ma, -q[alpha] - Ma @ za)      # one refinement step
+        except np.linalg.LinAlgError:
+            return z
+        zp = np.zeros(n)
+        zp[alpha] = za
+        return zp if nat(zp) < nat(z) else z
