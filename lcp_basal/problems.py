@@ -270,7 +270,8 @@ class ParametricMCP(MCP):
         self.jac_p = jac
         self.p = np.atleast_1d(np.asarray(p, dtype=float)).reshape(-1)
         self.structure = F if structure is None else structure
-        super().__init__(lambda z: F(z, self.p), lb, ub,
+        lb, ub = np.broadcast_arrays(np.asarray(lb, dtype=float), np.asarray(ub, dtype=float))
+        super().__init__(lambda z: F(z, self.p), lb.copy(), ub.copy(),
                          jac=None if jac is None else (lambda z: jac(z, self.p)), x0=x0)
 
 

@@ -1,0 +1,389 @@
+r"""Semismooth Newton for box MCPs, with the Jacobian of ``F`` by CasADi automatic differentiation.
+
+The MCP ``lb <= z <= ub ⊥ F(z)`` is rewritten as the square system ``Phi(z) = 0`` with a
+complementarity function per component (``merit`` setting):
+
+* ``"fb"`` -- Fischer--Burmeister, ``phi(a, b) = a + b - sqrt(a^2 + b^2)`` (zero iff
+  ``a, b >= 0, ab = 0``), extended to boxes as in Billups (1995):
+
+  ==================  ==============================================
+  bounds              ``Phi_i``
+  ==================  ==============================================
+  free                ``F_i``
+  ``lb`` only         ``phi(z_i - lb_i, F_i)``
+  ``ub`` only         ``-phi(ub_i - z_i, -F_i)``
+  both                ``phi(z_i - lb_i, -phi(ub_i - z_i, -F_i))``
+  ``lb = ub``         ``z_i - lb_i``
+  ==================  ==============================================
+
+* ``"min"`` -- the natural map ``Phi(z) = z - clip(z - F(z), lb, ub)`` (free rows: ``F_i``).
+
+Both are semismooth; an element of the generalized Jacobian has the form
+``J = diag(Da) + diag(Db) F'(z)`` (at the FB kink ``a = b = 0`` the element with
+``Da = Db = 1 - 1/sqrt(2)`` is used). Each iteration solves ``J d = -Phi`` (dense LAPACK or
+``scipy.sparse.linalg.spsolve``), and accepts ``z + t d`` by an Armijo backtracking search on
+the merit ``psi = 1/2 ||Phi||^2``. When the Newton direction fails (singular ``J``, non-finite,
+or not a descent direction: ``grad psi . d > -rho ||d||^p``) the step falls back to a
+Levenberg--Marquardt direction ``-(J'J + mu I)^{-1} J'Phi`` with ``mu = lm_factor * ||Phi||``
+(a regularised gradient step, always a descent direction), and then to the plain gradient
+``-J'Phi``. Iterations stop when the core's natural-map residual ``||z - clip(z - F, lb, ub)||``
+is below ``tol``.
+
+The Jacobian ``F'`` comes from, in order (``jacobian="auto"``): the matrix of an affine problem
+(LCP, MLCP, LinearMCP, a QP's KKT system -- no CasADi needed); the problem's own ``jac``; CasADi
+AD of ``F`` traced with symbols. The traced :class:`casadi.Function` is built once per problem
+*structure* and cached (:class:`~lcp_basal.problems.ParametricMCP`: per ``structure`` key and
+sizes, the parameters being a Function input; a plain MCP: per ``F`` object), so a time loop whose
+formulation poses ``ParametricMCP`` steps builds it once.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections import OrderedDict
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..errors import SolverUnavailable, UnsupportedProblem
+from ..problems import LCP, MCP, MLCP, QP, LinearMCP, ParametricMCP, mcp_view, residuals_of
+from .base import Solution, Solver, Status
+
+__all__ = ["CasadiNewton"]
+
+_KINK = 1.0 - 1.0 / np.sqrt(2.0)
+#: Traced CasADi functions, keyed by (structure, n, len(p)); least recently used dropped first.
+_FUNCTIONS: OrderedDict = OrderedDict()
+_FUNCTIONS_MAX = 64
+
+
+def _casadi():
+    try:
+        import casadi
+    except ImportError as exc:  # pragma: no cover - casadi is a dependency
+        raise SolverUnavailable(
+            "solver 'casadi_newton' needs CasADi to differentiate a general F: pip install "
+            "casadi (or pip install lcp_basal, which depends on it); affine problems and MCPs "
+            "with a jac do not need it") from exc
+    return casadi
+
+
+def _traced(problem: MCP):
+    """``(F_fun, FJ_fun, p)`` CasADi Functions of ``(z, p)`` for ``problem``, cached."""
+    n = problem.n
+    if isinstance(problem, ParametricMCP):
+        p = problem.p
+        key = (problem.structure, n, p.size)
+        fun = problem.F_p
+    else:
+        p = np.zeros(0)
+        key = (problem.F, n, 0)
+        fun = None
+    if key in _FUNCTIONS:
+        _FUNCTIONS.move_to_end(key)
+        return (*_FUNCTIONS[key], p)
+    ca = _casadi()
+    zs = ca.SX.sym("z", n)
+    ps = ca.SX.sym("p", p.size)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)   # casadi's numpy-mode notice
+            out = fun(zs, ps) if fun is not None else problem.F(zs)
+        if isinstance(out, np.ndarray) and out.dtype == object:
+            out = ca.vertcat(*out.ravel().tolist())
+        elif isinstance(out, (list, tuple)):
+            out = ca.vertcat(*out)
+        out = ca.SX(out)
+        if out.shape != (n, 1):
+            out = ca.reshape(out, n, 1)
+    except Exception as exc:
+        raise UnsupportedProblem(
+            f"solver 'casadi_newton' could not trace F with CasADi symbols "
+            f"({type(exc).__name__}: {exc}); write F with arithmetic, numpy ufuncs or casadi "
+            "functions, or give the MCP a jac= (then CasADi is not used)") from None
+    opts = {"print_in": False, "print_out": False, "print_time": False}
+    F_fun = ca.Function("F", [zs, ps], [out], opts)
+    FJ_fun = ca.Function("FJ", [zs, ps], [out, ca.jacobian(out, zs)], opts)
+    _FUNCTIONS[key] = (F_fun, FJ_fun)
+    if len(_FUNCTIONS) > _FUNCTIONS_MAX:
+        _FUNCTIONS.popitem(last=False)
+    return F_fun, FJ_fun, p
+
+
+def _fb(a, b):
+    """Fischer--Burmeister value and partial derivatives (kink element at a = b = 0)."""
+    r = np.hypot(a, b)
+    kink = r == 0.0
+    rr = np.where(kink, 1.0, r)
+    return a + b - r, np.where(kink, _KINK, 1.0 - a / rr), np.where(kink, _KINK, 1.0 - b / rr)
+
+
+@dataclass(frozen=True)
+class CasadiNewton(Solver):
+    """Semismooth Newton (Fischer--Burmeister or min-map) with Armijo line search.
+
+    Parameters
+    ----------
+    tol : float
+        Natural-map residual at which to stop (solved).
+    max_iter : int
+        Maximum Newton iterations.
+    merit : {"fb", "min"}
+        Complementarity function: Fischer--Burmeister with Billups' box extension, or the
+        natural (min) map.
+    sigma : float
+        Armijo sufficient-decrease constant.
+    beta : float
+        Backtracking factor of the step length.
+    max_backtracks : int
+        Backtracking steps before the direction is given up.
+    rho, p : float
+        Descent test of the Newton direction: ``grad psi . d <= -rho ||d||^p``.
+    lm_factor : float
+        Regularisation ``mu = lm_factor * ||Phi||`` of the Levenberg--Marquardt fallback.
+    jacobian : {"auto", "casadi", "given", "fd"}
+        Source of ``F'``: see the module docstring; ``"fd"`` uses forward differences
+        (diagnostics only).
+    linear_solver : {"auto", "dense", "sparse"}
+        ``"auto"``: sparse (``spsolve``) when the Jacobian is a sparse matrix, else dense.
+    """
+
+    name = "casadi_newton"
+    accepts = (MCP, LCP, MLCP, QP)
+    tol: float = 1e-10
+    max_iter: int = 100
+    merit: str = "fb"
+    sigma: float = 1e-4
+    beta: float = 0.5
+    max_backtracks: int = 40
+    rho: float = 1e-12
+    p: float = 2.1
+    lm_factor: float = 1.0
+    jacobian: str = "auto"
+    linear_solver: str = "auto"
+
+    def __post_init__(self):
+        choices = {"merit": ("fb", "min"), "jacobian": ("auto", "casadi", "given", "fd"),
+                   "linear_solver": ("auto", "dense", "sparse")}
+        for k, allowed in choices.items():
+            if getattr(self, k) not in allowed:
+                raise ValueError(f"CasadiNewton.{k} = {getattr(self, k)!r}; choose one of "
+                                 f"{list(allowed)}")
+        if not self.tol > 0:
+            raise ValueError(f"CasadiNewton.tol = {self.tol!r} must be > 0")
+        for k in ("max_iter", "max_backtracks"):
+            if not (isinstance(getattr(self, k), int) and getattr(self, k) > 0):
+                raise ValueError(f"CasadiNewton.{k} = {getattr(self, k)!r} must be a positive "
+                                 "integer")
+        for k in ("sigma", "beta"):
+            if not 0 < getattr(self, k) < 1:
+                raise ValueError(f"CasadiNewton.{k} = {getattr(self, k)!r} must be in (0, 1)")
+        if not (self.rho > 0 and self.p > 1 and self.lm_factor > 0):
+            raise ValueError("CasadiNewton needs rho > 0, p > 1 and lm_factor > 0")
+
+    def solve(self, problem, warm_start=None) -> Solution:
+        """Solve and attach the core's residuals (with the dual, for a QP)."""
+        if isinstance(problem, QP) and self.supports(problem):
+            sol = self._solve(problem, warm_start)
+            return replace(sol, residuals=residuals_of(problem, sol.z, sol.info))
+        return super().solve(problem, warm_start)
+
+    # ---------------------------------------------------------------------------------------
+    def _maps(self, mcp: MCP):
+        """``F(z)`` and ``F'(z)`` callables for the chosen Jacobian source."""
+        src = self.jacobian
+        if src == "auto":
+            src = ("affine" if isinstance(mcp, LinearMCP)
+                   else "given" if mcp.jac is not None else "casadi")
+        if src == "affine" or (src == "given" and isinstance(mcp, LinearMCP)):
+            return mcp.F, mcp.jac, "matrix"
+        if src == "given":
+            if mcp.jac is None:
+                raise UnsupportedProblem("CasadiNewton(jacobian='given') needs an MCP with a jac=")
+            return mcp.F, mcp.jac, "given"
+        if src == "fd":
+            return mcp.F, lambda z: _fd_jacobian(mcp.F, z), "finite differences"
+        F_fun, FJ_fun, p = _traced(mcp)
+
+        def F(z):
+            return np.asarray(F_fun(z, p)).reshape(-1)
+
+        def J(z):
+            Jz = FJ_fun(z, p)[1]
+            if Jz.nnz() < 0.25 * Jz.numel() and Jz.shape[0] > 50:
+                return Jz.sparse()
+            return Jz.full()
+
+        return F, J, "casadi AD"
+
+    def _start(self, problem, mcp, warm_start):
+        z0 = None
+        if isinstance(warm_start, dict):
+            z0 = warm_start.get("z", warm_start.get("x0"))
+        elif isinstance(warm_start, Solution):
+            z0 = warm_start.z
+        elif warm_start is not None:
+            z0 = warm_start
+        if z0 is not None and isinstance(problem, QP) and np.size(z0) == problem.n:
+            z0 = problem.kkt_vector(z0, np.zeros(problem.m))
+        if z0 is None and isinstance(problem, QP) and problem.x0 is not None:
+            y0 = problem.y0 if problem.y0 is not None else np.zeros(problem.m)
+            z0 = problem.kkt_vector(problem.x0, y0)
+        if z0 is None:
+            z0 = mcp.x0
+        if z0 is None or np.size(z0) != mcp.n or not np.all(np.isfinite(z0)):
+            z0 = np.zeros(mcp.n)
+        return np.clip(np.asarray(z0, dtype=float).reshape(-1), mcp.lb, mcp.ub)
+
+    def _phi(self, z, Fz, lb, ub, cls):
+        """``Phi`` and the diagonals ``Da, Db`` of its generalized Jacobian."""
+        free, lo_only, hi_only, box, fixed = cls
+        Phi = np.empty_like(z)
+        Da = np.zeros_like(z)
+        Db = np.zeros_like(z)
+        if self.merit == "min":
+            y = z - Fz
+            inner = (y > lb) & (y < ub)
+            Phi[:] = z - np.clip(y, lb, ub)
+            Phi[inner] = Fz[inner]
+            Da[~inner], Db[inner] = 1.0, 1.0
+            return Phi, Da, Db
+        Phi[free], Db[free] = Fz[free], 1.0
+        Phi[fixed], Da[fixed] = z[fixed] - lb[fixed], 1.0
+        i = lo_only
+        Phi[i], Da[i], Db[i] = _fb(z[i] - lb[i], Fz[i])
+        i = hi_only
+        v, a, b = _fb(ub[i] - z[i], -Fz[i])
+        Phi[i], Da[i], Db[i] = -v, a, b
+        i = box
+        c, ca_, cb = _fb(ub[i] - z[i], -Fz[i])
+        v, a, b = _fb(z[i] - lb[i], -c)
+        Phi[i], Da[i], Db[i] = v, a + b * ca_, b * cb
+        return Phi, Da, Db
+
+    def _solve(self, problem, warm_start) -> Solution:
+        t0 = time.perf_counter()
+        view = mcp_view(problem)
+        mcp = view.problem
+        F, Jac, jac_source = self._maps(mcp)
+        lb, ub = mcp.lb, mcp.ub
+        lo, hi = np.isfinite(lb), np.isfinite(ub)
+        fixed = lo & hi & (lb == ub)
+        cls = (~lo & ~hi, lo & ~hi, ~lo & hi, lo & hi & ~fixed, fixed)
+        z = self._start(problem, mcp, warm_start)
+        t1 = time.perf_counter()
+        counts = {"newton": 0, "levenberg_marquardt": 0, "gradient": 0, "evaluations": 0}
+
+        def merit(x):
+            Fx = np.asarray(F(x), dtype=float).reshape(-1)
+            counts["evaluations"] += 1
+            Phi, Da, Db = self._phi(x, Fx, lb, ub, cls)
+            return Fx, Phi, Da, Db, 0.5 * float(Phi @ Phi)
+
+        Fz, Phi, Da, Db, psi = merit(z)
+        status, message, it = Status.MAX_ITERATIONS, "", 0
+        for it in range(self.max_iter + 1):
+            if not (np.all(np.isfinite(Fz)) and np.isfinite(psi)):
+                status, message = Status.FAILED, "F is not finite at the iterate"
+                break
+            nat = float(np.max(np.abs(z - np.clip(z - Fz, lb, ub)), initial=0.0))
+            if nat <= self.tol:
+                status, message = Status.SOLVED, f"natural-map residual {nat:.3g} <= tol"
+                break
+            if it == self.max_iter:
+                message = f"{it} iterations, natural-map residual {nat:.3g} > tol"
+                break
+            J = _combine(Da, Db, Jac(z))
+            g = J.T @ Phi
+            accepted = False
+            for kind in ("newton", "levenberg_marquardt", "gradient"):
+                d = self._direction(kind, J, Phi, g, psi)
+                if d is None:
+                    continue
+                slope = float(g @ d)
+                if kind == "newton" and slope > -self.rho * float(np.linalg.norm(d)) ** self.p:
+                    continue
+                step = self._armijo(z, d, psi, slope, merit)
+                if step is not None:
+                    z, (Fz, Phi, Da, Db, psi) = step
+                    counts[kind] += 1
+                    accepted = True
+                    break
+            if not accepted:
+                status = Status.FAILED
+                message = (f"line search failed in every direction at iteration {it} "
+                           f"(natural-map residual {nat:.3g}): a stationary point of the merit "
+                           "function that is not a solution, or a badly scaled problem")
+                break
+        zz, info = view.lift(z)
+        info.update(merit=self.merit, jacobian=jac_source, merit_value=psi, **counts)
+        if status is Status.SOLVED:
+            core = residuals_of(problem, zz, info).natural
+            if not core <= 10.0 * self.tol:
+                status = Status.FAILED
+                message = (f"converged on the traced F, but the problem's own F gives a "
+                           f"natural-map residual {core:.3g}: F must return a numpy vector of "
+                           "length n for numeric input (and accept CasADi symbols)")
+        return Solution(z=zz, status=status, message=message, iterations=it,
+                        setup_time=t1 - t0, solve_time=time.perf_counter() - t1, info=info)
+
+    def _direction(self, kind, J, Phi, g, psi):
+        import scipy.sparse as sp
+        sparse = sp.issparse(J)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                if kind == "newton":
+                    if sparse and self.linear_solver != "dense":
+                        from scipy.sparse.linalg import spsolve
+                        d = spsolve(sp.csc_matrix(J), -Phi)
+                    else:
+                        d = np.linalg.solve(J.toarray() if sparse else J, -Phi)
+                elif kind == "levenberg_marquardt":
+                    mu = self.lm_factor * np.sqrt(2.0 * psi)
+                    if sparse and self.linear_solver != "dense":
+                        from scipy.sparse.linalg import spsolve
+                        A = (J.T @ J + mu * sp.identity(J.shape[0])).tocsc()
+                        d = spsolve(A, -g)
+                    else:
+                        Jd = J.toarray() if sparse else J
+                        d = np.linalg.solve(Jd.T @ Jd + mu * np.eye(Jd.shape[0]), -g)
+                else:
+                    d = -g
+            except (np.linalg.LinAlgError, RuntimeError, ValueError):
+                return None
+        d = np.asarray(d, dtype=float).reshape(-1)
+        return d if np.all(np.isfinite(d)) and np.any(d != 0.0) else None
+
+    def _armijo(self, z, d, psi, slope, merit):
+        if not slope < 0.0:
+            return None
+        t = 1.0
+        for _ in range(self.max_backtracks):
+            zt = z + t * d
+            out = merit(zt)
+            if np.isfinite(out[-1]) and out[-1] <= psi + self.sigma * t * slope:
+                return zt, out
+            t *= self.beta
+        return None
+
+
+def _combine(Da, Db, JF):
+    import scipy.sparse as sp
+    if sp.issparse(JF):
+        return (sp.diags(Da) + sp.diags(Db) @ JF).tocsr()
+    JF = np.asarray(JF, dtype=float)
+    return np.diag(Da) + Db[:, None] * JF
+
+
+def _fd_jacobian(F, z):
+    z = np.asarray(z, dtype=float)
+    F0 = np.asarray(F(z), dtype=float)
+    J = np.empty((F0.size, z.size))
+    for j in range(z.size):
+        h = 1e-7 * max(1.0, abs(z[j]))
+        e = z.copy()
+        e[j] += h
+        J[:, j] = (np.asarray(F(e), dtype=float) - F0) / h
+    return J

@@ -1,0 +1,246 @@
+"""CVXPY for the same problems as ``osqp`` (convex QPs and symmetric PSD LCPs), any conic backend.
+
+The QP ``min 1/2 x'Px + q'x, l <= Ax <= u`` is written once per *shape* as a parameterised
+(DPP) CVXPY problem
+
+    min 1/2 ||L x||^2 + q'x   s.t.   A_eq x == b_eq,  A_lo x >= l_lo,  A_hi x <= u_hi
+
+with ``L'L = P`` (from an eigendecomposition, which also checks convexity) and the equality,
+finite-lower and finite-upper rows as separate parameter blocks. Only the parameter values change
+between problems of the same shape, so CVXPY's canonicalisation is done once and re-used (the
+first solve of a shape carries the compile time, reported as ``setup_time``).
+
+``backend`` names the CVXPY solver (``"CLARABEL"``, ``"OSQP"``, ``"SCS"``, ...); the common
+tolerance ``eps`` is passed under the backend's own option names where known, and ``options``
+adds or overrides backend options. An LCP, MLCP or box MCP goes through its QP view
+(:func:`lcp_basal.problems.qp_view`), which exists for a symmetric PSD ``M`` only.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..errors import SolverUnavailable
+from ..problems import LCP, MLCP, QP, LinearMCP, qp_view, residuals_of
+from .base import Solution, Solver, Status
+from .osqp_ import quiet_stdout
+
+__all__ = ["CVXPY"]
+
+#: Parameterised problems by shape (least recently used dropped first).
+_PROBLEMS: OrderedDict = OrderedDict()
+_PROBLEMS_MAX = 16
+
+#: Where to send people whose backend is missing.
+_PIP = {"CLARABEL": "clarabel", "OSQP": "osqp", "SCS": "scs", "ECOS": "ecos", "PIQP": "piqp",
+        "PROXQP": "proxsuite", "HIGHS": "highspy", "CVXOPT": "cvxopt", "MOSEK": "mosek",
+        "GUROBI": "gurobipy", "DAQP": "daqp", "QOCO": "qoco", "SCIP": "pyscipopt"}
+
+
+_DEFAULT_EPS = {"CLARABEL": 1e-12}
+
+
+def _tolerances(backend: str, eps: float, max_iter: int | None) -> dict:
+    opts = {
+        "OSQP": dict(eps_abs=eps, eps_rel=eps, polishing=True),
+        "CLARABEL": dict(tol_gap_abs=eps, tol_gap_rel=eps, tol_feas=eps),
+        "SCS": dict(eps_abs=eps, eps_rel=eps),
+        "ECOS": dict(abstol=eps, reltol=eps, feastol=eps),
+        "PIQP": dict(eps_abs=eps, eps_rel=eps),
+    }.get(backend, {})
+    if max_iter is not None:
+        opts[{"SCS": "max_iters", "ECOS": "max_iters"}.get(backend, "max_iter")] = max_iter
+    return opts
+
+
+def _cvxpy():
+    try:
+        import cvxpy
+    except ImportError as exc:  # pragma: no cover - cvxpy is a dependency
+        raise SolverUnavailable("solver 'cvxpy' needs CVXPY: pip install cvxpy (or pip install "
+                                "lcp_basal, which depends on it)") from exc
+    return cvxpy
+
+
+def _parameterised(n: int, ne: int, nl: int, nh: int):
+    """The DPP problem of a shape, its variable and parameters (cached)."""
+    key = (n, ne, nl, nh)
+    if key in _PROBLEMS:
+        _PROBLEMS.move_to_end(key)
+        return _PROBLEMS[key], False
+    cp = _cvxpy()
+    x = cp.Variable(n, name="x")
+    par = {"L": cp.Parameter((n, n), name="L"), "q": cp.Parameter(n, name="q")}
+    cons = {}
+    if ne:
+        par["A_eq"], par["b_eq"] = cp.Parameter((ne, n)), cp.Parameter(ne)
+        cons["eq"] = par["A_eq"] @ x == par["b_eq"]
+    if nl:
+        par["A_lo"], par["l_lo"] = cp.Parameter((nl, n)), cp.Parameter(nl)
+        cons["lo"] = par["A_lo"] @ x >= par["l_lo"]
+    if nh:
+        par["A_hi"], par["u_hi"] = cp.Parameter((nh, n)), cp.Parameter(nh)
+        cons["hi"] = par["A_hi"] @ x <= par["u_hi"]
+    prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(par["L"] @ x) + par["q"] @ x),
+                      list(cons.values()))
+    entry = {"problem": prob, "x": x, "par": par, "cons": cons}
+    _PROBLEMS[key] = entry
+    if len(_PROBLEMS) > _PROBLEMS_MAX:
+        _PROBLEMS.popitem(last=False)
+    return entry, True
+
+
+@dataclass(frozen=True)
+class CVXPY(Solver):
+    """CVXPY with a selectable backend on a QP (or the QP view of a PSD symmetric LCP).
+
+    Parameters
+    ----------
+    backend : str
+        CVXPY solver name, e.g. ``"CLARABEL"`` (interior point) or ``"OSQP"`` (ADMM).
+    tol : float
+        Natural-map residual (of the original problem) that a SOLVED result must meet.
+    eps : float, optional
+        Tolerance handed to the backend under its own option names (see ``_tolerances``);
+        default ``1e-12`` for interior-point CLARABEL (its tolerances are relative, and a
+        badly scaled LCP such as Siconos's ``lcp_mmc`` needs it) and ``1e-9`` otherwise.
+    max_iter : int, optional
+        Backend iteration limit.
+    options : dict or tuple of (name, value)
+        Extra backend options (override the mapped tolerances).
+    psd_rtol : float
+        Eigenvalues of ``P`` above ``-psd_rtol * max|eig|`` count as zero when factoring.
+    """
+
+    name = "cvxpy"
+    accepts = (QP, LCP, MLCP, LinearMCP)
+    backend: str = "CLARABEL"
+    tol: float = 1e-6
+    eps: float | None = None
+    max_iter: int | None = None
+    options: tuple = field(default=())
+    psd_rtol: float = 1e-10
+
+    def __post_init__(self):
+        if not isinstance(self.backend, str) or not self.backend:
+            raise ValueError(f"CVXPY.backend = {self.backend!r} must be a CVXPY solver name "
+                             "such as 'CLARABEL' or 'OSQP'")
+        object.__setattr__(self, "backend", self.backend.upper())
+        opts = self.options
+        if isinstance(opts, dict):
+            opts = tuple(sorted(opts.items()))
+        try:
+            opts = tuple((str(k), v) for k, v in opts)
+        except (TypeError, ValueError):
+            raise ValueError(f"CVXPY.options = {self.options!r} must be a dict or (name, value) "
+                             "pairs") from None
+        object.__setattr__(self, "options", opts)
+        if self.eps is not None and not self.eps > 0:
+            raise ValueError(f"CVXPY.eps = {self.eps!r} must be > 0")
+        for k in ("tol", "psd_rtol"):
+            if not getattr(self, k) > 0:
+                raise ValueError(f"CVXPY.{k} = {getattr(self, k)!r} must be > 0")
+        if self.max_iter is not None and not (isinstance(self.max_iter, int)
+                                              and self.max_iter > 0):
+            raise ValueError(f"CVXPY.max_iter = {self.max_iter!r} must be a positive integer")
+
+    def solve(self, problem, warm_start=None) -> Solution:
+        """Solve and attach the core's residuals (with the dual, for a QP)."""
+        if isinstance(problem, QP) and self.supports(problem):
+            sol = self._solve(problem, warm_start)
+            return replace(sol, residuals=residuals_of(problem, sol.z, sol.info))
+        return super().solve(problem, warm_start)
+
+    def _solve(self, problem, warm_start) -> Solution:
+        cp = _cvxpy()
+        if self.backend not in cp.installed_solvers():
+            pkg = _PIP.get(self.backend, self.backend.lower())
+            raise SolverUnavailable(
+                f"CVXPY backend {self.backend!r} is not installed (installed: "
+                f"{sorted(cp.installed_solvers())}); pip install {pkg}, or choose another "
+                "backend")
+        t0 = time.perf_counter()
+        view = qp_view(problem)
+        qp = view.problem
+        L = _factor(qp.P, self.psd_rtol)
+        eq, lo, hi = qp._rows()
+        entry, fresh = _parameterised(qp.n, eq.size, lo.size, hi.size)
+        A = qp.A.toarray() if hasattr(qp.A, "toarray") else np.asarray(qp.A)
+        par = entry["par"]
+        par["L"].value, par["q"].value = L, qp.q
+        if eq.size:
+            par["A_eq"].value, par["b_eq"].value = A[eq], qp.l[eq]
+        if lo.size:
+            par["A_lo"].value, par["l_lo"].value = A[lo], qp.l[lo]
+        if hi.size:
+            par["A_hi"].value, par["u_hi"].value = A[hi], qp.u[hi]
+        x0 = warm_start.z if isinstance(warm_start, Solution) else warm_start
+        if isinstance(x0, dict):
+            x0 = x0.get("x", x0.get("z"))
+        if x0 is None:
+            x0 = qp.x0
+        if x0 is not None and np.size(x0) == qp.n:
+            entry["x"].value = np.asarray(x0, dtype=float)
+        eps = self.eps if self.eps is not None else _DEFAULT_EPS.get(self.backend, 1e-9)
+        opts = {**_tolerances(self.backend, eps, self.max_iter), **dict(self.options)}
+        prob = entry["problem"]
+        t1 = time.perf_counter()
+        message = ""
+        try:
+            with quiet_stdout(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)   # "solution may be inaccurate"
+                prob.solve(solver=self.backend, verbose=False, warm_start=True, **opts)
+            backend_status = prob.status
+        except cp.error.SolverError as exc:
+            backend_status, message = "solver_error", f"{self.backend}: {exc}"
+        t2 = time.perf_counter()
+        status = {
+            cp.OPTIMAL: Status.SOLVED,
+            cp.INFEASIBLE: Status.NO_SOLUTION,
+            cp.UNBOUNDED: Status.NO_SOLUTION,
+            cp.USER_LIMIT: Status.MAX_ITERATIONS,
+        }.get(backend_status, Status.FAILED)
+        xv = entry["x"].value
+        x = np.full(qp.n, np.nan) if xv is None else np.asarray(xv, dtype=float).reshape(-1)
+        y = np.zeros(qp.m)
+        cons = entry["cons"]
+        for k, rows, sign in (("eq", eq, 1.0), ("lo", lo, -1.0), ("hi", hi, 1.0)):
+            if k in cons and cons[k].dual_value is not None:
+                y[rows] += sign * np.asarray(cons[k].dual_value, dtype=float).reshape(-1)
+        z, info = view.lift(x)
+        info.update({"y": y} if isinstance(problem, QP) else {"qp_dual": y})
+        stats = prob.solver_stats
+        iters = int(getattr(stats, "num_iters", 0) or 0) if stats is not None else 0
+        compile_time = float(getattr(prob, "compilation_time", 0.0) or 0.0)
+        info.update(backend=self.backend, backend_status=backend_status, compiled=fresh,
+                    compilation_time=compile_time)
+        if status is Status.SOLVED:
+            nat = residuals_of(problem, z, info).natural
+            message = f"{self.backend} via CVXPY: optimal; natural-map residual {nat:.3g}"
+            if not nat <= self.tol:
+                status = Status.FAILED
+                message = (f"{self.backend} via CVXPY reported optimal but the natural-map "
+                           f"residual {nat:.3g} exceeds tol = {self.tol:.3g}; lower eps")
+        elif not message:
+            message = f"{self.backend} via CVXPY: {backend_status}"
+        return Solution(z=z, status=status, message=message, iterations=iters,
+                        setup_time=(t1 - t0) + compile_time,
+                        solve_time=max(t2 - t1 - compile_time, 0.0), info=info)
+
+
+def _factor(P, psd_rtol: float) -> np.ndarray:
+    """``L`` with ``L'L = P`` (P symmetric PSD), from an eigendecomposition."""
+    from ..errors import UnsupportedProblem
+    Pd = P.toarray() if hasattr(P, "toarray") else np.asarray(P, dtype=float)
+    lam, V = np.linalg.eigh(0.5 * (Pd + Pd.T))
+    scale = max(float(np.max(np.abs(lam), initial=0.0)), 1e-300)
+    if lam.size and lam[0] < -psd_rtol * scale:
+        raise UnsupportedProblem(
+            f"solver 'cvxpy' needs a convex QP: P has the eigenvalue {lam[0]:.3g} < 0; "
+            "solvers for nonconvex complementarity problems: lemke, enumeration, casadi_newton")
+    return np.sqrt(np.maximum(lam, 0.0))[:, None] * V.T
