@@ -6,6 +6,7 @@
                   [--dt DT] [--t-end T] [--out DIR]
     lcp-basal scenes
     lcp-basal list
+    lcp-basal figures [--out DIR] [--quick]
 
 ``run`` without a scene runs the default scene, ``parez-brittle-start``. Errors a user can fix
 (a bad scene, an unknown plugin, an incompatible pair) exit with status 2 and the message, no
@@ -43,6 +44,13 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="never show a progress bar")
     sub.add_parser("scenes", help="list the built-in scenes")
     sub.add_parser("list", help="list formulations, solvers and the pairs that work")
+    f = sub.add_parser("figures", help="reproduce the model panels of Capart (2023): figures 2, "
+                                       "3(d-f), 4 and the section 4 hysteresis loop, as PNGs "
+                                       "with key-number tables (CSV, Markdown)")
+    f.add_argument("--out", default="lcp-basal-figures",
+                   help="output directory (default: ./lcp-basal-figures)")
+    f.add_argument("--quick", action="store_true",
+                   help="coarse steps and grids (seconds instead of a minute; for CI)")
     return p
 
 
@@ -88,6 +96,15 @@ def _list() -> int:
     return 0
 
 
+def _figures(args) -> int:
+    from .figures import FIGURES, make
+    for name in FIGURES:
+        out = make(name, args.out, quick=args.quick)
+        print(f"{name}: {out.png}  (tables: {out.csv.name}, {out.md.name})")
+        print(out.table.to_markdown())
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of the ``lcp-basal`` command; returns the exit status."""
     args = _parser().parse_args(argv)
@@ -96,6 +113,8 @@ def main(argv=None) -> int:
             return _run(args)
         if args.command == "scenes":
             return _scenes()
+        if args.command == "figures":
+            return _figures(args)
         return _list()
     except LcpBasalError as exc:
         print(f"lcp-basal: error: {exc}", file=sys.stderr)
