@@ -192,6 +192,8 @@ class Enumeration(Solver):
                 return finish(hn, "entrain", Status.FAILED,
                               f"no entrainment root found up to h = {hi:.6g} m")
             h = brentq(r, lo, hi, xtol=1e-300, rtol=self.rtol, maxiter=500)
+            if p.H is not None and H - h <= 1e-12 * H:  # lands on the floor to round-off
+                return finish(H, "floor")
             return finish(h, "entrain")
 
         # detrain: g(hn) < 0; thinning lifts the base into the flow and raises g
