@@ -145,6 +145,11 @@ def plot(data: Fig4Data, path: str | Path) -> Path:
             ax.set_ylabel(label)
             panel_label(ax, letter)
             if q == "h":
+                scene_b, _, scales_b = data.cases["brittle"]
+                ratio = scene_b.h_e(0.0) / scales_b.h
+                ax.axhline(ratio, color=EXPERIMENTS["brittle"].colour, lw=0.7, ls=":")
+                ax.text(T_PLOT, ratio + 0.015, "$h_e / h_c$ (Trento) ", ha="right",
+                        va="bottom", fontsize=7.5, color=EXPERIMENTS["brittle"].colour)
                 ax.annotate("fragile start:\njump to $h_c/2$ at $t = 0^+$", xy=(0.0, 0.5),
                             xytext=(0.9, 0.17), fontsize=7.5, color=EXPERIMENTS["fragile"].colour,
                             arrowprops={"arrowstyle": "->", "color": EXPERIMENTS["fragile"].colour,
