@@ -1,0 +1,514 @@
+r"""Fixed (Eulerian) staggered grid, one convex viscoplastic QP per step -- DESIGN.md section 3B.
+
+Grid
+----
+Nodes ``y_i = i dy``, ``i = 0..M`` (velocities ``u_i``), faces ``y_{i+1/2}`` between nodes ``i``
+and ``i + 1`` (velocity jumps ``x_{i+1/2} = u_i - u_{i+1}``, shear rates ``x/dy``). Node ``M`` is
+held at zero: the rigid floor ``H = M dy``, or, over a bottomless bed, the bottom of a grid whose
+depth is chosen from the scene and doubled (same ``dy``, new nodes at rest) whenever the front
+comes within ``max(8, M/8)`` cells of it. Node ``0`` owns the surface half cell ``[0, dy/2]``:
+weights ``w_0 = dy/2``, ``w_i = dy``. Per face ``sigma = g_perp y_{i+1/2}`` (normal stress per unit
+density) and ``nu = chi D (g_perp y_{i+1/2})^(1/2)``; per node the wall coefficient
+``c_i = 2 mu_w g_perp ybar_i / W`` with ``ybar_0 = dy/4`` (mean depth of the half cell),
+``ybar_i = y_i``. ``G = g_perp tan(theta)`` and ``g_perp`` are taken at mid-step (as in
+``moving_grid``).
+
+Discrete energy of one backward-Euler step (per unit area and density, units m^3/s^3)
+------------------------------------------------------------------------------------------
+.. math::
+    E(u) = \sum_i w_i\Big[\frac{(u_i-u_i^n)^2}{2\Delta t} - G u_i + c_i|u_i|\Big]
+           + \sum_f \Phi_f(x_f)
+
+with one face potential per kind of face:
+
+* **sheared face** (inside the flowing layer): ``Phi(x) = tan_phi_c sigma |x| + (nu/(2 dy)) x^2``
+  -- that is ``dy (tau_y |gamma| + 1/2 chi D (g_perp y)^(1/2) gamma^2)`` with ``gamma = x/dy``
+  and ``tau_y = tan_phi_c sigma``;
+* **bed-interior face** (below the front, only when the scene gives ``tan_phi_p``): the same with
+  ``tan_phi_p``; with no ``tan_phi_p`` the bed is infinitely strong and its nodes are not
+  unknowns (``u = 0``);
+* **front face** ``k``, the face between the flow and the virgin bed:
+
+  - fragile bed: ``Phi(x) = tan_phi_c sigma |x|`` (rigid-plastic at the bed's resistance);
+  - brittle bed: the cell ``[y_k, y_{k+1}]`` is *cut* by the front at ``h = y_k + ell``,
+    ``0 <= ell <= dy``: its upper part ``[y_k, h]`` flows (viscous over the length ``ell``), its
+    lower part is virgin bed resisting with ``tan_phi_e sigma``. The series of the two is the
+    capped ("Huber") potential
+
+    .. math::
+        \Phi(x) = \tan\phi_c\sigma|x| + \min_a\Big[\frac{\nu}{2\ell}a^2
+                  + (\tan\phi_e-\tan\phi_c)\,\sigma\,|x-a|\Big],
+
+    whose derivative, the face stress, is ``min(tan_phi_c sigma + nu |x|/ell, tan_phi_e sigma)``
+    (``ell = 0``: ``Phi = tan_phi_e sigma |x|``). ``a`` is the velocity jump carried by the
+    flowing part (basal shear rate ``gamma_b = a/ell``) and ``x - a`` the *entrainment slip*;
+* **floor**: no slip, ``u_M = 0``; once the flow reaches it every face is a sheared face (the
+  floor lifts the erosion bound).
+
+Optimality conditions (the discrete equations)
+----------------------------------------------
+``E`` is strictly convex in ``u`` (the kinetic term), so the step has one solution, characterised
+by: there are ``s_i`` in ``d|u_i|`` and face stresses ``tau_f`` in ``dPhi_f(x_f)`` with
+
+.. math::
+    w_i\frac{u_i-u_i^n}{\Delta t} = w_i\,(G - c_i s_i) - (\tau_{i+1/2} - \tau_{i-1/2}),
+    \qquad \tau_{-1/2} = 0,
+
+the finite-volume form of (2.1)+(2.2), ``du/dt = g_perp tan(theta) - 2 mu_w g_perp y/W - dtau/dy``,
+with on a sheared face ``tau = tan_phi_c sigma sign(x) + nu x/dy`` where ``x != 0`` and
+``|tau| <= tan_phi_c sigma`` where ``x = 0`` (the linearised mu(I) law with its yield criterion:
+plugs and the static bed come out by themselves), wall friction ``c_i`` where ``u_i > 0`` and at
+most ``c_i`` where ``u_i = 0``, and on a brittle front face
+``tau = min(tan_phi_c sigma + nu a/ell, tan_phi_e sigma)`` with ``a = min(x, gammax ell)``,
+``gammax = (tan_phi_e - tan_phi_c) sigma / nu`` -- the discrete form of the paper's basal
+conditions (3.3)-(3.6): the basal shear rate ``a/ell`` never exceeds ``gamma_max`` (3.4), and the
+slip ``x - a`` is positive (entrainment) only when it equals it.
+
+QP form (OSQP)
+--------------
+Minimising ``E`` is the QP of :class:`~lcp_basal_formulations._fixed_grid_step.FixedGridStep`:
+variables ``(u, b, a, c)``, ``min 1/2 x'Px + q'x`` subject to ``u >= 0``, ``b_f >= +-x_f`` (so
+``b_f = |x_f|`` at the optimum) and ``c >= +-(x_k - a)``. The wall term is linear under ``u >= 0``,
+which is exact: for ``u^n >= 0`` and ``tan(theta) >= 0``, replacing ``u`` by ``max(u, 0)`` lowers
+every term (the kinetic and driving terms pointwise, the wall term, and every face potential
+because each is even and non-decreasing in ``|x|`` while ``|max(u_i,0) - max(u_{i+1},0)| <=
+|u_i - u_{i+1}|``), so the unique minimiser is non-negative. The KKT system of the QP is an MLCP
+(``QP.as_mlcp()``) and through it a box MCP (``QP.as_mcp()``), so ``casadi_newton`` solves the
+same step. The face stresses are the KKT multipliers of the ``b`` rows (the wall and bed
+multipliers of nodes at rest are not unique; the velocities are).
+
+Front: moving it, and the outer loop
+------------------------------------
+State: the front face ``k`` (``-1`` at rest: the first pose from rest has ``k = 0``, ``ell = 0``,
+node 0 free), the brittle cut length ``ell``, and ``on_floor``. Free flow nodes are ``0..k``.
+
+* **Entrainment, brittle**: after a solve, a front-face jump ``x_k > gammax ell`` means the slip
+  was active: the front advances to ``ell = x_k / gammax`` (the length of flowing material that
+  carries ``x_k`` at ``gamma_b = gamma_max``). If that exceeds ``dy`` the front has passed node
+  ``k + 1`` within the step: the step is **re-posed** with ``k + 1`` (node ``k + 1`` free, face
+  ``k`` now sheared -- its stress ``tan_phi_c sigma + nu x/dy >= tan_phi_e sigma`` at that moment,
+  so the switch is continuous -- and the new front face rigid-plastic at ``tan_phi_e``,
+  ``ell = 0``) and solved again, until the front stays inside a cell. The front thus passes as
+  many faces per step as the dynamics ask for.
+* **Entrainment, fragile**: the front face yields (``x_k > 0``): re-pose with the front ``s``
+  faces deeper, ``s = 1, 2, 4, ...`` within one step (harmless for a fragile bed: a face that is
+  labelled sheared but does not yield is exactly a bed face, since the labels only change a
+  bound that is not reached), until it holds.
+* **Floor**: the front reaching node ``M`` of a floor makes every face sheared (``on_floor``).
+* **Detrainment** (both kinds): faces that stop shearing at the base rejoin the bed: after the
+  loop, with ``j`` the deepest moving node, a brittle front moves up to face ``j`` with
+  ``ell = dy`` (the law of face ``j`` is unchanged by this: ``min(., tan_phi_e sigma)`` only caps
+  a stress that is below the cap), a fragile base to node ``j + 1``; a flow on the floor leaves it.
+  Re-posing is never needed for detrainment: making a face that does not yield stronger leaves
+  the solution optimal.
+
+The loop lives in :meth:`FixedGrid.read`: the time loop's solver solves the posed step; when the
+front passes a face, ``read`` re-poses and solves with the formulation's ``front_solver`` (a
+registered solver, ``osqp`` by default) until the front holds. Most steps are one solve; a step
+in which the front passes ``p`` faces costs ``p + 1`` (brittle) or ``~log2 p + 1`` (fragile)
+solves, reported in ``State.data.passes``. (Moving the loop into the time loop needs ``read`` to be
+allowed to return a problem to solve again -- a change to the shared seam, proposed, not made.)
+
+"Moving" means ``u_i > velocity_rtol * max(u)``; smaller velocities are set to zero (solver
+round-off), which makes the front, the modes and arrest well defined.
+
+Front position (sub-cell, from the stresses)
+--------------------------------------------
+* **Brittle**: ``h = y_k + ell``, where ``ell`` is where the shear stress carried across the front
+  cell, ``tan_phi_c sigma + nu x/ell``, reaches the bed's erosion resistance ``tan_phi_e sigma``
+  (while entraining), and stays put in bypass.
+* **Fragile**: with ``tau_f`` the face stress implied by the momentum balance of the nodes above
+  (:meth:`FixedGridStep.stresses`, static continuation with full wall friction through the base
+  node at rest), the deficit ``D = tan_phi_c sigma - tau`` is ``-nu gamma <= 0`` on the lowest
+  sheared face and ``>= 0`` on the front face below the base node (it holds). ``h`` is where the
+  linear interpolation of ``D`` between the two vanishes, ``y_{j+1/2} <= h <= y_{j+3/2}``: the
+  depth where the flow's stress meets the bed's resistance. In the continuum ``D`` is smooth
+  through the front (the acceleration vanishes there), so this is exact for a linear ``D``.
+* **Floor**: ``h = H``; rest: ``h = 0``.
+
+Reported quantities
+-------------------
+Modes from the change of ``h``: ``entrain`` / ``detrain`` / ``bypass`` (``|dh| <= 1e-12 max(h, dy)``),
+``floor`` on the floor, ``rest`` when nothing moves; ``e, d`` from ``dh/dt``. Basal shear rate:
+brittle ``x_k/ell`` (the flowing part of the cut cell, ``<= gamma_max``), fragile 0 (the front is
+placed where the shear vanishes), on the floor the one-sided second-order
+``(4 u_{M-1} - u_{M-2})/(2 dy)``. The profile is the nodes above ``h`` and ``(h, 0)``; the
+discharge its trapezoidal integral.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from lcp_basal import physics
+from lcp_basal.errors import ConvergenceError
+from lcp_basal.formulation import Formulation, State
+from lcp_basal_formulations._fixed_grid_step import Column, FixedGridStep
+
+__all__ = ["FixedGrid", "FixedGridData", "reference_thickness"]
+
+
+@dataclass(frozen=True)
+class FixedGridData:
+    """Formulation-private part of a :class:`~lcp_basal.formulation.State`.
+
+    Attributes
+    ----------
+    column : Column
+        Grid and front configuration after the step.
+    u : ndarray, shape (M + 1,)
+        Velocities on the whole grid [m/s].
+    passes : int
+        QP solves the step took (1 + re-poses; 0 for a step without a solver).
+    sizes : tuple of dict
+        ``FixedGridStep.size()`` of every pose of the step.
+    residuals : tuple of float
+        Natural-map residuals of every solve of the step (the first is the time loop's).
+    """
+
+    column: Column
+    u: np.ndarray
+    passes: int = 0
+    sizes: tuple = ()
+    residuals: tuple = ()
+
+
+def reference_thickness(scene) -> float:
+    """The thickness [m] that ``cells`` cells resolve when the grid spacing is not given.
+
+    With a floor, ``H``. Without: the largest of the initial thickness and the steady thickness
+    the bed tends to at the steepest inclination of the protocol (``h_c`` over a fragile bed,
+    ``h_e`` over a brittle one when positive, else ``h_c``); without walls (brittle bed), the
+    similarity thickness (5.18) at ``scene.run.t_end``. Falls back to ``cells`` grain diameters
+    for a scene that never flows.
+    """
+    if scene.H is not None:
+        return scene.H
+    h0 = _initial_thickness(scene)
+    th = math.radians(scene.protocol.theta_deg_range()[1])
+    tt, gp = math.tan(th), float(physics.g_perp(th, scene.g))
+    hb = 0.0
+    if scene.walls is not None:
+        hc = float(physics.h_c(tt, scene.tan_phi_c, scene.W, scene.mu_w))
+        he = float(physics.h_e(tt, scene.tan_phi_e, scene.W, scene.mu_w))
+        hb = hc if scene.bed.fragile else (he if he > 0.0 else hc)
+    elif not scene.bed.fragile and tt > scene.tan_phi_e:
+        from lcp_basal.analytic.similarity import SimilaritySolution
+        hb = float(SimilaritySolution(tt, gp, scene.tan_phi_c, scene.tan_phi_e, scene.grains.chi,
+                                      scene.grains.D).h(scene.run.t_end))
+    h = max(h0, hb)
+    return h if h > 0.0 else scene.run.cells * scene.grains.D
+
+
+def _initial_thickness(scene) -> float:
+    ini = scene.initial
+    if ini.state == "steady":
+        return scene.steady_initial_thickness()
+    if ini.state == "profile":
+        return float(ini.y[-1])
+    return 0.0
+
+
+@functools.lru_cache(maxsize=16)
+def _solver(spec, options: tuple):
+    from lcp_basal import registry
+    return registry.solver(spec, **dict(options))
+
+
+@dataclass(frozen=True)
+class FixedGrid(Formulation):
+    """Fixed staggered grid, viscoplastic QP per step (DESIGN.md section 3B).
+
+    Parameters
+    ----------
+    cells : int
+        Cells across the reference thickness (:func:`reference_thickness`: the floor depth
+        ``H``, else the steady thickness the bed tends to); sets ``dy`` unless ``dy`` is given.
+    dy : float or None
+        Grid spacing [m]; overrides ``cells``. With a floor it is rounded so that ``H`` is a node.
+    front_solver : str or Solver
+        The registered solver that solves the re-posed steps when the front passes a face.
+    front_solver_options : dict or None
+        Its settings.
+    velocity_rtol : float
+        Velocities below ``velocity_rtol * max(u)`` count as rest (and are set to 0).
+    max_passes : int
+        Largest number of solves of one step before giving up.
+    """
+
+    name = "fixed_grid"
+    poses = (FixedGridStep,)
+    cells: int = 200
+    dy: float | None = None
+    front_solver: object = "osqp"
+    front_solver_options: dict | None = field(default=None, hash=False)
+    velocity_rtol: float = 1e-7
+    max_passes: int = 100000
+
+    def __post_init__(self):
+        if isinstance(self.cells, bool) or not isinstance(self.cells, (int, np.integer)) \
+                or self.cells < 4:
+            raise ValueError(f"fixed_grid cells = {self.cells!r} must be an integer >= 4")
+        if self.dy is not None and not (isinstance(self.dy, (int, float)) and self.dy > 0
+                                        and math.isfinite(self.dy)):
+            raise ValueError(f"fixed_grid dy = {self.dy!r} must be a positive grid spacing [m] "
+                             "or None (then cells sets it)")
+        if not 0.0 < self.velocity_rtol < 1e-2:
+            raise ValueError(f"fixed_grid velocity_rtol = {self.velocity_rtol!r} must be in "
+                             "(0, 1e-2)")
+
+    # -- grid ------------------------------------------------------------------------------------
+    def grid(self, scene) -> Column:
+        """The initial grid (no front) for ``scene``."""
+        if scene.H is not None:
+            M = self.cells if self.dy is None else max(4, int(round(scene.H / self.dy)))
+            return Column(dy=scene.H / M, M=M, floor=True)
+        href = reference_thickness(scene)
+        dy = href / self.cells if self.dy is None else float(self.dy)
+        depth = max(1.5 * href, _initial_thickness(scene) + 0.5 * href)
+        M = int(math.ceil(depth / dy)) + 8
+        return Column(dy=dy, M=M, floor=False)
+
+    @staticmethod
+    def _enlarged(col: Column, u: np.ndarray, deepest: int):
+        """Double a bottomless grid while ``deepest`` is within ``max(8, M/8)`` cells of its
+        bottom (same ``dy``, new nodes at rest)."""
+        if col.floor:
+            return col, u
+        M = col.M
+        while deepest + max(8, M // 8) >= M:
+            M *= 2
+        if M == col.M:
+            return col, u
+        return replace(col, M=M), np.concatenate((u, np.zeros(M - col.M)))
+
+    def _pose(self, scene, col: Column, u_full, dt, t_mid) -> FixedGridStep:
+        return FixedGridStep(col, u_full, dt, tan_theta=scene.tan_theta(t_mid),
+                             g_perp=scene.g_perp(t_mid), tan_phi_c=scene.tan_phi_c,
+                             tan_phi_e=scene.tan_phi_e, chi=scene.grains.chi, D=scene.grains.D,
+                             wall=scene.wall_coefficient, tan_phi_p=scene.bed.tan_phi_p)
+
+    # -- the seam --------------------------------------------------------------------------------
+    def initial_state(self, scene) -> State:
+        col = self.grid(scene)
+        ini = scene.initial
+        if ini.state == "rest":
+            u = np.zeros(col.M + 1)
+            return self._state(0.0, col, u, 0.0, "rest", 0.0, 0.0, FixedGridData(col, u))
+        if ini.state == "steady":
+            from lcp_basal.analytic.stationary import stationary_state
+            h0 = scene.steady_initial_thickness()
+            th = math.radians(ini.theta_deg)
+            gp = float(physics.g_perp(th, scene.g))
+            st = stationary_state(h0, math.tan(th), gp, scene.tan_phi_c, scene.grains.chi,
+                                  scene.grains.D, scene.W, scene.mu_w)
+            prof = st.u
+            gb0 = st.gamma_b
+        else:
+            y0, u0 = np.asarray(ini.y, dtype=float), np.asarray(ini.u, dtype=float)
+            h0 = float(y0[-1])
+
+            def prof(y):
+                return np.interp(y, y0, u0, right=0.0)
+            gb0 = None
+        y = col.y
+        if not col.floor:
+            col, _ = self._enlarged(col, np.zeros(col.M + 1), int(math.ceil(h0 / col.dy)))
+            y = col.y
+        u = np.where(y < h0, prof(np.minimum(y, h0)), 0.0)
+        u = np.maximum(u, 0.0)
+        u[-1] = 0.0
+        on_floor = col.floor and h0 >= col.depth * (1 - 1e-12)
+        if on_floor:
+            col = replace(col, k=col.M - 1, ell=col.dy, on_floor=True)
+            mode = "floor"
+        elif scene.bed.fragile:
+            col = replace(col, k=int(math.ceil(h0 / col.dy - 1e-9)))
+            mode = "bypass"
+        else:
+            k = int(math.ceil(h0 / col.dy - 1e-9)) - 1
+            col = replace(col, k=k, ell=min(h0 - k * col.dy, col.dy))
+            mode = "bypass"
+        if gb0 is None:
+            gb0 = (u[col.k] / (h0 - col.k * col.dy)) if (not on_floor and not scene.bed.fragile
+                                                        and h0 > col.k * col.dy) else 0.0
+        nsh = col.M if on_floor else col.k
+        x = u[:nsh] - u[1:nsh + 1]
+        gmax0 = max(float(np.max(x, initial=0.0)) / col.dy, gb0)
+        return self._state(0.0, col, u, h0, mode, gb0, gmax0, FixedGridData(col, u))
+
+    def pose(self, scene, state: State, t_new: float, dt: float):
+        t_mid = t_new - 0.5 * dt
+        data: FixedGridData = state.data
+        col = data.column
+        if col.k < 0:
+            if scene.tan_theta(t_mid) <= scene.tan_phi_e:
+                return None  # a bed at rest below its threshold stays at rest
+            col = replace(col, k=0, ell=0.0)
+        return self._pose(scene, col, data.u, dt, t_mid)
+
+    def advance(self, scene, state: State, t_new: float, dt: float) -> State:
+        data = state.data
+        return self._state(t_new, data.column, data.u, 0.0, "rest", 0.0, 0.0,
+                           FixedGridData(data.column, data.u))
+
+    def read(self, scene, state: State, problem: FixedGridStep, solution, t_new: float) -> State:
+        dt = problem.dt
+        t_mid = t_new - 0.5 * dt
+        u_n = state.data.u
+        step, sol = problem, solution
+        col = step.column
+        sizes, residuals = [step.size()], [_natural(sol)]
+        stride = 1
+        solver = None
+        while True:
+            u = self._clean(step.velocities(sol.z))
+            if col.on_floor:
+                break
+            k = col.k
+            xk = u[k] - (u[k + 1] if k + 1 < step.n_free else 0.0)
+            passed = False
+            if step.fragile:
+                passed = xk > 0.0
+            else:
+                gmax = step.dtau / step.nu[k]
+                if xk > gmax * col.dy * (1.0 + 1e-12):
+                    passed = True
+                elif xk > gmax * col.ell * (1.0 + 1e-9):
+                    col = replace(col, ell=min(xk / gmax, col.dy))
+            if not passed:
+                break
+            if k + 1 >= col.M:  # only a floor: a bottomless grid is enlarged before this
+                col = replace(col, k=col.M - 1, ell=col.dy, on_floor=True)
+            else:
+                k_new = min(k + stride, col.M - 1)
+                if step.fragile:
+                    stride *= 2
+                col = replace(col, k=k_new, ell=0.0)
+                col, u_n = self._enlarged(col, u_n, k_new + 1)
+            if len(sizes) >= self.max_passes:
+                raise ConvergenceError(
+                    f"fixed_grid: the front passed {len(sizes)} faces in the step to t = "
+                    f"{t_new:.6g} s without settling (max_passes = {self.max_passes}); use a "
+                    "smaller dt or a larger max_passes", None,
+                    {"t": t_new, "passes": len(sizes)})
+            if solver is None:
+                solver = _solver(self.front_solver, tuple(sorted(
+                    (self.front_solver_options or {}).items())))
+            step = self._pose(scene, col, u_n, dt, t_mid)
+            sol = solver.solve(step)
+            sizes.append(step.size())
+            residuals.append(_natural(sol))
+            if not sol.status.ok or not math.isfinite(residuals[-1]):
+                raise ConvergenceError(
+                    f"fixed_grid: re-posed step to t = {t_new:.6g} s (front face {col.k}) failed "
+                    f"in {getattr(solver, 'name', solver)!r}: {sol.status.value} ({sol.message}); "
+                    "try a smaller dt or another front_solver", None,
+                    {"t": t_new, "status": sol.status.value, "front": col.k})
+        return self._finish(scene, state, step, col, u, u_n, t_new,
+                            FixedGridData(col, None, len(sizes), tuple(sizes), tuple(residuals)))
+
+    def warm_start(self, state: State, previous: State) -> dict | None:
+        return None
+
+    # -- reading ---------------------------------------------------------------------------------
+    def _clean(self, u: np.ndarray) -> np.ndarray:
+        u = np.asarray(u, dtype=float).copy()
+        top = float(u.max(initial=0.0))
+        u[u <= self.velocity_rtol * top] = 0.0
+        return u
+
+    def _finish(self, scene, state, step: FixedGridStep, col: Column, u_free, u_n, t_new, data):
+        """Detrainment, front position, outputs."""
+        dy = col.dy
+        u = np.zeros(col.M + 1)
+        u[:step.n_free] = u_free
+        last = col.M - 1 if col.on_floor else col.k
+        moving = np.flatnonzero(u[:last + 1] > 0.0)
+        fragile = scene.bed.fragile
+        if moving.size == 0:
+            col = replace(col, k=-1, ell=0.0, on_floor=False)
+            u[:] = 0.0
+            return self._state(t_new, col, u, 0.0, "rest", 0.0, 0.0,
+                               replace(data, column=col, u=u), h_old=state.h, dt=step.dt)
+        j = int(moving[-1])
+        if col.on_floor:
+            if j < col.M - 1:
+                col = replace(col, on_floor=False, k=j + 1 if fragile else j, ell=dy)
+        elif fragile:
+            if j + 1 < col.k:
+                col = replace(col, k=j + 1)
+        elif j < col.k:
+            col = replace(col, k=j, ell=dy)
+        if col.on_floor:
+            h, mode = col.depth, "floor"
+            M = col.M
+            gb = (4.0 * u[M - 1] - u[M - 2]) / (2.0 * dy) if M >= 2 else u[M - 1] / dy
+            n_sheared = M
+        elif fragile:
+            h = self._fragile_front(step, u, col)
+            mode, gb = None, 0.0
+            n_sheared = col.k
+        else:
+            h = col.k * dy + col.ell
+            xk = u[col.k] - u[col.k + 1]
+            gb = xk / col.ell if col.ell > 0.0 else 0.0
+            mode = None
+            n_sheared = col.k
+        x = u[:n_sheared] - u[1:n_sheared + 1]
+        gmax = max(float(np.max(x, initial=0.0)) / dy, gb)
+        data = replace(data, column=col, u=u)
+        return self._state(t_new, col, u, h, mode, gb, gmax, data, h_old=state.h, dt=step.dt)
+
+    @staticmethod
+    def _fragile_front(step: FixedGridStep, u, col: Column) -> float:
+        """Sub-cell front of a fragile bed: zero of the interpolated stress deficit."""
+        k, dy = col.k, col.dy
+        j = k - 1  # lowest sheared face (between node k-1 and the base node k)
+        if j < 0 or k >= step.n_free:
+            return k * dy
+        tau = step.stresses(u[:step.n_free])
+        D = step.tan_phi_c * step.sigma[j:k + 1] - tau[j:k + 1]
+        Dj, Dk = float(D[0]), float(D[-1])
+        if Dj >= 0.0:
+            frac = 0.0
+        elif Dk <= Dj:
+            frac = 1.0
+        else:
+            frac = min(max(-Dj / (Dk - Dj), 0.0), 1.0)
+        return (j + 0.5 + frac) * dy
+
+    def _state(self, t, col: Column, u, h, mode, gb, gmax, data, h_old=None, dt=None) -> State:
+        dy = col.dy
+        y = col.y
+        if h > 0.0:
+            keep = y < h * (1.0 - 1e-12)
+            ys = np.concatenate((y[keep], [h]))
+            us = np.concatenate((u[keep], [0.0]))
+        else:
+            ys, us = np.zeros(1), np.zeros(1)
+        e = d = 0.0
+        if mode is None:
+            dh = h - (h_old or 0.0)
+            if dh > 1e-12 * max(h, dy):
+                mode = "entrain"
+            elif dh < -1e-12 * max(h, dy):
+                mode = "detrain"
+            else:
+                mode = "bypass"
+        if dt is not None and h_old is not None:
+            e = max(h - h_old, 0.0) / dt
+            d = max(h_old - h, 0.0) / dt
+        q = float(np.sum(0.5 * (us[1:] + us[:-1]) * np.diff(ys))) if ys.size > 1 else 0.0
+        return State(t=t, h=h, y=ys, u=us, e=e, d=d, mode=mode, surface_velocity=float(us[0]),
+                     discharge=q, basal_shear_rate=float(gb), max_shear_rate=float(gmax),
+                     data=data)
+
+
+def _natural(sol) -> float:
+    res = getattr(sol, "residuals", None)
+    return float(res.natural) if res is not None else float("nan")
