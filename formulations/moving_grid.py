@@ -207,7 +207,6 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
         return v, h
 
     def pack(self, v, h_new):
-        N = self.N
         if self.free_rate:
             return np.concatenate((v, [(h_new - self.h_n) / self.dt]))
         e = max(h_new - self.h_n, 0.0) / self.dt

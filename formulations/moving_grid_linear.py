@@ -42,9 +42,8 @@ root, the same as the ``enumeration`` reference), and no solver is called.
 from __future__ import annotations
 
 import logging
-import math
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp

@@ -86,7 +86,6 @@ def simulate(scene: Scene | str, formulation="moving_grid", solver="enumeration"
     saved = [state]
     save_idx = {int(np.argmin(np.abs(times - s))) for s in save_times if 0.0 < s <= t_end}
     warm = None
-    prev = state
     success, message = True, "completed"
     show = sys.stderr.isatty() if progress is None else progress
     bar = None
@@ -123,7 +122,7 @@ def simulate(scene: Scene | str, formulation="moving_grid", solver="enumeration"
                 _record(stats, sol.status.value, sol.iterations, res.natural,
                         res.complementarity, sol.setup_time, max(wall - sol.setup_time, 0.0))
                 warm = form.warm_start(new, state)
-            prev, state = state, new
+            state = new
             states.append(state)
             if k in save_idx:
                 saved.append(state)

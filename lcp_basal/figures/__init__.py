@@ -1,9 +1,8 @@
 """Reproductions of the model panels of Capart (2023): figures 2, 3(d-f), 4 and the section 4 loop.
 
-Each figure is one module with ``compute(quick)`` (simulations, analytic solutions and a
-:class:`~lcp_basal.figures.table.KeyTable` of key numbers), ``plot(data, path)`` and
-``make(out, quick)`` (both, writing ``<name>.png``, ``<name>.csv`` and ``<name>.md`` into
-``out``). ``quick=True`` uses coarse steps and grids, for tests and CI; the default is the
+Each figure is one module with ``NAME``, ``compute(quick)`` (simulations, analytic solutions
+and a :class:`~lcp_basal.figures.table.KeyTable` of key numbers) and ``plot(data, path)``;
+:func:`make` does both, writing ``<NAME>.png``, ``<NAME>.csv`` and ``<NAME>.md`` into ``out``. ``quick=True`` uses coarse steps and grids, for tests and CI; the default is the
 resolution of the published figures.
 
 ========================  ====================================================================
@@ -62,8 +61,17 @@ def module(name: str):
 
 
 def make(name: str, out: str | Path = DEFAULT_OUT, quick: bool = False):
-    """Compute and write one figure; returns its :class:`~lcp_basal.figures._common.FigureOutput`."""
-    return module(name).make(out, quick=quick)
+    """Compute, draw and write one figure (``<NAME>.png``, ``.csv``, ``.md`` into ``out``).
+
+    Returns its :class:`~lcp_basal.figures._common.FigureOutput`.
+    """
+    from lcp_basal.figures._common import FigureOutput
+    mod = module(name)
+    out = Path(out)
+    data = mod.compute(quick)
+    png = mod.plot(data, out / f"{mod.NAME}.png")
+    csv_path, md = data.table.write(out / mod.NAME)
+    return FigureOutput(mod.NAME, png, csv_path, md, data.table)
 
 
 def make_all(out: str | Path = DEFAULT_OUT, quick: bool = False, names=None) -> dict:

@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lcp_basal.figures._common import (STYLE, FigureOutput, Resolution, depth_value, onset_time,
+from lcp_basal.figures._common import (STYLE, Resolution, depth_value, onset_time,
                                        panel_label, pyplot, run, save)
 from lcp_basal.figures.table import KeyTable, Row
 
-__all__ = ["compute", "plot", "make", "Fig2Data", "RESOLUTION"]
+__all__ = ["compute", "plot", "Fig2Data", "RESOLUTION"]
 
 NAME = "fig2"
 
@@ -257,7 +257,7 @@ def _table(rows: dict, quick: bool) -> KeyTable:
                    f"simulated: gamma_b extrapolated to 0, {stop_grid}; analytic: series"))
     out.append(Row("t_a", "(e,f) stopping: arrest time t_a (surface velocity = 0)", t_a,
                    st.analytic.t_a, "s",
-                   f"simulated: u_s extrapolated to 0; analytic: series u_s(t_a) = 0"))
+                   "simulated: u_s extrapolated to 0; analytic: series u_s(t_a) = 0"))
     t_mid = st.analytic.t_d + 0.5 * (st.analytic.t_a - st.analytic.t_d)
     out.append(Row("stop_h_mid", "(e) stopping: thickness midway between t_d and t_a",
                    res.at("h", t_mid), st.analytic.h(t_mid), "m",
@@ -365,12 +365,3 @@ def _time_panel(ax, row: RowData, letter: str, colours):
     ax.legend(loc="lower right" if row.case.stage == "start" else "center right",
               handlelength=1.2)
     panel_label(ax, letter)
-
-
-def make(out: str | Path, quick: bool = False) -> FigureOutput:
-    """Compute, draw and write ``fig2.png``, ``fig2.csv`` and ``fig2.md`` into ``out``."""
-    out = Path(out)
-    data = compute(quick)
-    png = plot(data, out / f"{NAME}.png")
-    csv_path, md = data.table.write(out / NAME)
-    return FigureOutput(NAME, png, csv_path, md, data.table)

@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from lcp_basal.figures._common import STYLE, FigureOutput, panel_label, pyplot, save
+from lcp_basal.figures._common import STYLE, pyplot, save
 from lcp_basal.figures.experiments import (EXPERIMENTS, PROFILE_SPAN, RESOLUTION,
                                            experiment_run, steady_scales)
 from lcp_basal.figures.table import KeyTable, Row
 
-__all__ = ["compute", "plot", "make", "Fig3Data", "colour_map"]
+__all__ = ["compute", "plot", "Fig3Data", "colour_map"]
 
 NAME = "fig3"
 
@@ -140,11 +140,3 @@ def plot(data: Fig3Data, path: str | Path) -> Path:
         fig.suptitle("Capart (2023), figure 3(d–f): model velocity profiles "
                      f"(moving grid, N = {res.cells} cells, Δt = {res.dt:g} s)", fontsize=9)
         return save(fig, path)
-
-
-def make(out: str | Path, quick: bool = False) -> FigureOutput:
-    out = Path(out)
-    data = compute(quick)
-    png = plot(data, out / f"{NAME}.png")
-    csv_path, md = data.table.write(out / NAME)
-    return FigureOutput(NAME, png, csv_path, md, data.table)

@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from lcp_basal.figures._common import STYLE, FigureOutput, panel_label, pyplot, run, save
+from lcp_basal.figures._common import STYLE, panel_label, pyplot, run, save
 from lcp_basal.figures.experiments import (EXPERIMENTS, RESOLUTION, T_END, experiment_run,
                                            steady_scales)
 from lcp_basal.figures.table import KeyTable, Row
 
-__all__ = ["compute", "plot", "make", "Fig4Data", "fragile_jump", "QUANTITIES", "T_PLOT"]
+__all__ = ["compute", "plot", "Fig4Data", "fragile_jump", "QUANTITIES", "T_PLOT"]
 
 NAME = "fig4"
 
@@ -167,11 +167,3 @@ def plot(data: Fig4Data, path: str | Path) -> Path:
                      f"inclination\nmoving grid, N = {res.cells} cells, Δt = {res.dt:g} s",
                      fontsize=8.5)
         return save(fig, path)
-
-
-def make(out: str | Path, quick: bool = False) -> FigureOutput:
-    out = Path(out)
-    data = compute(quick)
-    png = plot(data, out / f"{NAME}.png")
-    csv_path, md = data.table.write(out / NAME)
-    return FigureOutput(NAME, png, csv_path, md, data.table)

@@ -20,17 +20,16 @@ fraction of a percent of the loci; the key-number table says how close.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from lcp_basal.figures._common import (STYLE, FigureOutput, Resolution, panel_label, pyplot,
+from lcp_basal.figures._common import (STYLE, Resolution, panel_label, pyplot,
                                        run, save)
 from lcp_basal.figures.table import KeyTable, Row
 
-__all__ = ["compute", "plot", "make", "HysteresisData", "scene", "bound_labels",
+__all__ = ["compute", "plot", "HysteresisData", "scene", "bound_labels",
            "RESOLUTION", "SCHEDULE"]
 
 NAME = "hysteresis"
@@ -259,11 +258,3 @@ def _arrows(ax, data, mm):
                     xytext=(data.tan_theta[k], mm * res.h[k]),
                     arrowprops={"arrowstyle": "-|>", "color": "k", "lw": 1.0,
                                 "mutation_scale": 12})
-
-
-def make(out: str | Path, quick: bool = False) -> FigureOutput:
-    out = Path(out)
-    data = compute(quick)
-    png = plot(data, out / f"{NAME}.png")
-    csv_path, md = data.table.write(out / NAME)
-    return FigureOutput(NAME, png, csv_path, md, data.table)

@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lcp_basal.figures._common import STYLE, FigureOutput, pyplot, run, save
+from lcp_basal.figures._common import STYLE, pyplot, run, save
 from lcp_basal.figures.experiments import experiment_run
 from lcp_basal.figures.table import KeyTable, Row
 
-__all__ = ["compute", "plot", "make", "ShortTimeData", "EXPONENTS", "WINDOWS", "SHOWN",
+__all__ = ["compute", "plot", "ShortTimeData", "EXPONENTS", "WINDOWS", "SHOWN",
            "fit_slope"]
 
 NAME = "fig4_short_time"
@@ -145,11 +145,3 @@ def plot(data: ShortTimeData, path: str | Path) -> Path:
                      fontsize=8.5)
         ax.legend(loc="lower right", fontsize=7.5)
         return save(fig, path)
-
-
-def make(out: str | Path, quick: bool = False) -> FigureOutput:
-    out = Path(out)
-    data = compute(quick)
-    png = plot(data, out / f"{NAME}.png")
-    csv_path, md = data.table.write(out / NAME)
-    return FigureOutput(NAME, png, csv_path, md, data.table)
