@@ -15,10 +15,18 @@ part ``a`` and a bound ``c >= |x_k - a|`` of its entrainment slip. The QP is OSQ
 ``P`` is the kinetic diagonal ``w_i/dt`` plus the viscous Laplacian ``sum_f (nu_f/dy) x_f^2`` on the
 velocity block, and ``nu_k/ell`` on ``a``; ``q`` carries the driving, the wall friction and the
 yield strengths. ``nnz(P) <= 3n + 1``, ``nnz(A) <= 5n + 6``.
+
+Scaling: the posed QP is ``E`` divided by ``dy U^2 / dt`` in the variables ``x / U``, with the
+velocity scale ``U = (g_perp h_ref)^(1/2)``: ``P -> (dt/dy) P``, ``q -> (dt/(dy U)) q``, ``A``
+unchanged. The kinetic diagonal is then ``1`` (``1/2`` at the surface) and every row of the KKT
+system is in units of ``U``, so a natural-map residual is a relative velocity error whatever the
+grid and the step (unscaled, the stationarity rows carry a factor ``dy/dt`` that makes the same
+residual mean 100x larger velocity errors on a fine grid).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +61,9 @@ class Column:
         front is at ``h = y_k + ell``. Unused for fragile beds.
     on_floor : bool
         The flow reaches the floor: every face of the column is sheared, none is a front.
+    h_ref : float
+        Reference thickness of the grid [m] (sets the velocity scale ``(g_perp h_ref)^(1/2)``
+        below which a column counts as at rest).
     """
 
     dy: float
@@ -61,6 +72,7 @@ class Column:
     k: int = -1
     ell: float = 0.0
     on_floor: bool = False
+    h_ref: float = 0.0
 
     @property
     def y(self) -> np.ndarray:
@@ -104,6 +116,8 @@ class FixedGridStep(QP):
         Index of the front face, ``None`` on the floor.
     ell : float
         Cut-cell length of the front face [m] (brittle), ``0`` for a rigid-plastic front face.
+    U : float
+        Velocity scale of the variables [m/s] (see the module docstring).
     """
 
     def __init__(self, column: Column, u_n, dt, *, tan_theta, g_perp, tan_phi_c, tan_phi_e, chi,
@@ -115,6 +129,7 @@ class FixedGridStep(QP):
         self.dt, self.tan_theta, self.g_perp = float(dt), float(tan_theta), float(g_perp)
         self.tan_phi_c, self.tan_phi_e, self.tan_phi_p = tan_phi_c, tan_phi_e, tan_phi_p
         self.fragile = tan_phi_e == tan_phi_c
+        self.wall = float(wall)
         dy = col.dy
         if col.on_floor:
             n = col.M
@@ -200,19 +215,22 @@ class FixedGridStep(QP):
                 m_rows += 1
         A = sp.csc_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c_))),
                           shape=(m_rows, nx))
+        U = self.U = math.sqrt(g_perp * col.h_ref) if col.h_ref > 0 else 1.0
+        kappa = dt / dy
         x0 = np.zeros(nx)
-        x0[:n] = un
-        x0[n:2 * n] = np.abs(self.jumps(un))
-        super().__init__(P, q, A, l=np.zeros(m_rows), u=np.full(m_rows, np.inf), x0=x0)
+        x0[:n] = un / U
+        x0[n:2 * n] = np.abs(self.jumps(un)) / U
+        super().__init__(P * kappa, q * (kappa / U), A, l=np.zeros(m_rows),
+                         u=np.full(m_rows, np.inf), x0=x0)
 
     # -- reading a solution ---------------------------------------------------------------------
     def velocities(self, z) -> np.ndarray:
         """Velocities of the free nodes ``0..n-1`` from a solution vector [m/s]."""
-        return np.asarray(z, dtype=float)[:self.n_free].copy()
+        return np.asarray(z, dtype=float)[:self.n_free] * self.U
 
     def viscous_part(self, z) -> float:
         """The front cell's viscous velocity jump ``a`` [m/s] (0 without a cut cell)."""
-        return float(z[self.ia]) if self.has_a else 0.0
+        return float(z[self.ia]) * self.U if self.has_a else 0.0
 
     @staticmethod
     def jumps(u) -> np.ndarray:

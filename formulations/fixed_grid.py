@@ -96,11 +96,12 @@ node 0 free), the brittle cut length ``ell``, and ``on_floor``. Free flow nodes 
   bound that is not reached), until it holds.
 * **Floor**: the front reaching node ``M`` of a floor makes every face sheared (``on_floor``).
 * **Detrainment** (both kinds): faces that stop shearing at the base rejoin the bed: after the
-  loop, with ``j`` the deepest moving node, a brittle front moves up to face ``j`` with
-  ``ell = dy`` (the law of face ``j`` is unchanged by this: ``min(., tan_phi_e sigma)`` only caps
-  a stress that is below the cap), a fragile base to node ``j + 1``; a flow on the floor leaves it.
-  Re-posing is never needed for detrainment: making a face that does not yield stronger leaves
-  the solution optimal.
+  loop, with ``j`` the deepest moving node, nodes below ``j + 1`` are bed again and the front
+  face becomes ``k = j + 1`` (brittle: ``ell = 0``, the front exactly at node ``j + 1`` and the
+  face below it rigid-plastic at ``tan_phi_e``; fragile: node ``j + 1`` is the base at rest); a
+  flow on the floor leaves it the same way. Re-posing is never needed for detrainment: making a
+  face that does not yield stronger leaves the solution optimal. The same rule keeps a brittle
+  front that has just passed a node but cannot move past it at ``(k, 0)`` (one solve per step).
 
 The loop lives in :meth:`FixedGrid.read`: the time loop's solver solves the posed step; when the
 front passes a face, ``read`` re-poses and solves with the formulation's ``front_solver`` (a
@@ -231,11 +232,20 @@ class FixedGrid(Formulation):
     dy : float or None
         Grid spacing [m]; overrides ``cells``. With a floor it is rounded so that ``H`` is a node.
     front_solver : str or Solver
-        The registered solver that solves the re-posed steps when the front passes a face.
+        The registered solver that solves the re-posed steps when the front passes a face, and
+        re-solves a step whose solution is not accurate enough to place the front on.
     front_solver_options : dict or None
-        Its settings.
+        Its settings. The default, OSQP with ``eps_abs = eps_rel = 1e-7``, lets OSQP's polishing
+        find the exact active set; tighter ADMM tolerances stall on the degenerate steps of a
+        layer sliding at the yield stress (a fragile bed tilted without walls).
+    fallback_solver : str, Solver or None
+        Tried when the front solver fails or misses ``accept_residual`` (CLARABEL via ``cvxpy``).
+    accept_residual : float
+        Natural-map residual (a relative velocity error, see the scaling of the step) a
+        solution must reach for the front to be read from it; a coarser one is solved again.
     velocity_rtol : float
-        Velocities below ``velocity_rtol * max(u)`` count as rest (and are set to 0).
+        Velocities below ``velocity_rtol * max(max(u), (g_perp h_ref)^(1/2))`` count as rest (and
+        are set to 0).
     max_passes : int
         Largest number of solves of one step before giving up.
     """
@@ -245,7 +255,10 @@ class FixedGrid(Formulation):
     cells: int = 200
     dy: float | None = None
     front_solver: object = "osqp"
-    front_solver_options: dict | None = field(default=None, hash=False)
+    front_solver_options: dict | None = field(
+        default_factory=lambda: {"eps_abs": 1e-7, "eps_rel": 1e-7}, hash=False)
+    fallback_solver: object = "cvxpy"
+    accept_residual: float = 1e-6
     velocity_rtol: float = 1e-7
     max_passes: int = 100000
 
@@ -266,12 +279,12 @@ class FixedGrid(Formulation):
         """The initial grid (no front) for ``scene``."""
         if scene.H is not None:
             M = self.cells if self.dy is None else max(4, int(round(scene.H / self.dy)))
-            return Column(dy=scene.H / M, M=M, floor=True)
+            return Column(dy=scene.H / M, M=M, floor=True, h_ref=scene.H)
         href = reference_thickness(scene)
         dy = href / self.cells if self.dy is None else float(self.dy)
         depth = max(1.5 * href, _initial_thickness(scene) + 0.5 * href)
         M = int(math.ceil(depth / dy)) + 8
-        return Column(dy=dy, M=M, floor=False)
+        return Column(dy=dy, M=M, floor=False, h_ref=href)
 
     @staticmethod
     def _enlarged(col: Column, u: np.ndarray, deepest: int):
@@ -363,10 +376,14 @@ class FixedGrid(Formulation):
         step, sol = problem, solution
         col = step.column
         sizes, residuals = [step.size()], [_natural(sol)]
+        if not (sol.status.ok and residuals[-1] <= self.accept_residual):
+            # too coarse to place the front on: solve the same step again with the chain
+            sol = self._solve(step, t_new)
+            sizes.append(step.size())
+            residuals.append(_natural(sol))
         stride = 1
-        solver = None
         while True:
-            u = self._clean(step.velocities(sol.z))
+            u = self._clean(step.velocities(sol.z), step)
             if col.on_floor:
                 break
             k = col.k
@@ -385,9 +402,12 @@ class FixedGrid(Formulation):
             if k + 1 >= col.M:  # only a floor: a bottomless grid is enlarged before this
                 col = replace(col, k=col.M - 1, ell=col.dy, on_floor=True)
             else:
-                k_new = min(k + stride, col.M - 1)
                 if step.fragile:
+                    k_new = max(self._fragile_hold(step, u, k), k + stride)
                     stride *= 2
+                else:
+                    k_new = k + 1
+                k_new = min(k_new, col.M - 1)
                 col = replace(col, k=k_new, ell=0.0)
                 col, u_n = self._enlarged(col, u_n, k_new + 1)
             if len(sizes) >= self.max_passes:
@@ -396,30 +416,62 @@ class FixedGrid(Formulation):
                     f"{t_new:.6g} s without settling (max_passes = {self.max_passes}); use a "
                     "smaller dt or a larger max_passes", None,
                     {"t": t_new, "passes": len(sizes)})
-            if solver is None:
-                solver = _solver(self.front_solver, tuple(sorted(
-                    (self.front_solver_options or {}).items())))
             step = self._pose(scene, col, u_n, dt, t_mid)
-            sol = solver.solve(step)
+            sol = self._solve(step, t_new)
             sizes.append(step.size())
             residuals.append(_natural(sol))
-            if not sol.status.ok or not math.isfinite(residuals[-1]):
-                raise ConvergenceError(
-                    f"fixed_grid: re-posed step to t = {t_new:.6g} s (front face {col.k}) failed "
-                    f"in {getattr(solver, 'name', solver)!r}: {sol.status.value} ({sol.message}); "
-                    "try a smaller dt or another front_solver", None,
-                    {"t": t_new, "status": sol.status.value, "front": col.k})
         return self._finish(scene, state, step, col, u, u_n, t_new,
                             FixedGridData(col, None, len(sizes), tuple(sizes), tuple(residuals)))
+
+    def _solve(self, step: FixedGridStep, t_new: float):
+        """Solve a (re-)posed step with the front solver, then the fallback, keeping the first
+        solution that is solved with a natural-map residual <= ``accept_residual``."""
+        chain = [(self.front_solver, self.front_solver_options)]
+        if self.fallback_solver is not None:
+            chain.append((self.fallback_solver, None))
+        best, msgs = None, []
+        for spec, opts in chain:
+            solver = _solver(spec, tuple(sorted(dict(opts or {}).items())))
+            sol = solver.solve(step)
+            res = _natural(sol)
+            if sol.status.ok and res <= self.accept_residual:
+                return sol
+            msgs.append(f"{getattr(solver, 'name', solver)!r}: {sol.status.value} "
+                        f"({sol.message}), residual {res:.3g}")
+            if sol.status.ok and math.isfinite(res) and (best is None or res < _natural(best)):
+                best = sol
+        if best is not None:
+            return best
+        raise ConvergenceError(
+            f"fixed_grid: the step to t = {t_new:.6g} s (front face {step.column.k}, "
+            f"{step.n_free} free nodes) was not solved: " + "; ".join(msgs)
+            + ". Try a smaller dt, or other front_solver / fallback_solver settings", None,
+            {"t": t_new, "front": step.column.k, "messages": msgs})
+
+    @staticmethod
+    def _fragile_hold(step: FixedGridStep, u, k: int) -> int:
+        """First face below ``k`` that holds the static continuation of the stress (the bed at
+        rest under the flow, full wall friction): a deepest-possible new front for a fragile
+        bed (overshooting only costs nodes; the reading trims it). ``M - 1`` if none."""
+        col = step.column
+        tau = step.stresses(u[:step.n_free])
+        tk = float(tau[min(k, step.n_free - 1)])
+        f = np.arange(k + 1, col.M)
+        yf = (f + 0.5) * col.dy
+        G = step.g_perp * step.tan_theta
+        # nodes k+1..f at rest: tau_f = tau_k + sum_i dy (G - 2 mu_w g_perp y_i / W)
+        load = tk + np.cumsum(col.dy * (G - 2.0 * step.wall * step.g_perp * f * col.dy))
+        hold = np.flatnonzero(load <= step.tan_phi_c * step.g_perp * yf)
+        return int(f[hold[0]]) if hold.size else col.M - 1
 
     def warm_start(self, state: State, previous: State) -> dict | None:
         return None
 
     # -- reading ---------------------------------------------------------------------------------
-    def _clean(self, u: np.ndarray) -> np.ndarray:
+    def _clean(self, u: np.ndarray, step: FixedGridStep) -> np.ndarray:
         u = np.asarray(u, dtype=float).copy()
-        top = float(u.max(initial=0.0))
-        u[u <= self.velocity_rtol * top] = 0.0
+        scale = max(float(u.max(initial=0.0)), math.sqrt(step.g_perp * step.column.h_ref))
+        u[u <= self.velocity_rtol * scale] = 0.0
         return u
 
     def _finish(self, scene, state, step: FixedGridStep, col: Column, u_free, u_n, t_new, data):
@@ -438,12 +490,10 @@ class FixedGrid(Formulation):
         j = int(moving[-1])
         if col.on_floor:
             if j < col.M - 1:
-                col = replace(col, on_floor=False, k=j + 1 if fragile else j, ell=dy)
-        elif fragile:
-            if j + 1 < col.k:
-                col = replace(col, k=j + 1)
-        elif j < col.k:
-            col = replace(col, k=j, ell=dy)
+                col = replace(col, on_floor=False, k=j + 1, ell=0.0)
+        elif j + 1 < col.k or (not fragile and j < col.k):
+            # nodes below j stopped: they rejoin the bed; the front sits at node j + 1
+            col = replace(col, k=j + 1, ell=0.0)
         if col.on_floor:
             h, mode = col.depth, "floor"
             M = col.M
@@ -455,8 +505,10 @@ class FixedGrid(Formulation):
             n_sheared = col.k
         else:
             h = col.k * dy + col.ell
-            xk = u[col.k] - u[col.k + 1]
-            gb = xk / col.ell if col.ell > 0.0 else 0.0
+            if col.ell > 0.0:
+                gb = (u[col.k] - u[col.k + 1]) / col.ell
+            else:  # front exactly at node k: the lowest sheared face carries the basal shear
+                gb = (u[col.k - 1] - u[col.k]) / dy if col.k > 0 else 0.0
             mode = None
             n_sheared = col.k
         x = u[:n_sheared] - u[1:n_sheared + 1]
