@@ -30,6 +30,7 @@ problem data for whatever ``z`` a solver returns, so that every solver is judged
 from __future__ import annotations
 
 import abc
+import warnings
 from dataclasses import dataclass
 from typing import Callable
 
@@ -710,6 +711,52 @@ class QP:
         res = lsq_linear(AT, g, bounds=(lo_b, hi_b), method="bvls")
         y[act] = res.x
         return y
+
+    def polish(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """An active-set refinement of an approximate primal-dual pair ``(x, y)``.
+
+        A row counts as active at a bound when its slack is smaller than its multiplier (the
+        larger member of each complementary pair decides, as in OSQP's polishing); with that
+        guess the equality-constrained KKT system
+        ``[[P, A_act'], [A_act, 0]] [x; y_act] = [-q; b_act]`` is solved (least squares up to
+        300 unknowns, so a singular ``P`` or redundant rows do no harm; a sparse LU above). The result is returned when its KKT
+        residual (:meth:`residuals`) is not larger than that of ``(x, y)``, else ``(x, y)``.
+        Interior-point answers (``x_i ~ 1e-10`` instead of 0) become exact.
+        """
+        x = _vector(x, "x", self.n)
+        y = _vector(y, "y", self.m)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            return x, y
+        Ax = self.A @ x
+        eq = np.isfinite(self.l) & (self.l == self.u)
+        at_lo = eq | (np.isfinite(self.l) & (y < 0) & (Ax - self.l <= -y))
+        at_hi = ~at_lo & np.isfinite(self.u) & (y > 0) & (self.u - Ax <= y)
+        act = np.flatnonzero(at_lo | at_hi)
+        b = np.where(at_lo, self.l, self.u)[act]
+        k = act.size
+        rhs = np.concatenate([-self.q, b])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if self.n + k <= 300:
+                P, A = _dense(self.P), _dense(self.A)[act]
+                K = np.block([[P, A.T], [A, np.zeros((k, k))]])
+                sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+            else:       # large: sparse LU of the KKT matrix (skipped when it is singular)
+                import scipy.sparse as sp
+                from scipy.sparse.linalg import spsolve
+                A = sp.csr_matrix(self.A)[act]
+                K = sp.bmat([[sp.csr_matrix(self.P), A.T], [A, None]], format="csc")
+                try:
+                    sol = spsolve(K, rhs)
+                except RuntimeError:
+                    return x, y
+        xp, yp = sol[:self.n], np.zeros(self.m)
+        yp[act] = sol[self.n:]
+        if not (np.all(np.isfinite(xp)) and np.all(np.isfinite(yp))):
+            return x, y
+        if self.residuals(xp, yp).natural <= self.residuals(x, y).natural:
+            return xp, yp
+        return x, y
 
     def as_lcp(self) -> LCP:
         """The LCP ``(P, q)`` -- only for a QP whose constraints are exactly ``x >= 0``."""

@@ -272,6 +272,8 @@ class CasadiNewton(Solver):
         fixed = lo & hi & (lb == ub)
         cls = (~lo & ~hi, lo & ~hi, ~lo & hi, lo & hi & ~fixed, fixed)
         z = self._start(problem, mcp, warm_start)
+        if jac_source == "casadi AD":
+            _check_trace(mcp, F, z)
         t1 = time.perf_counter()
         counts = {"newton": 0, "levenberg_marquardt": 0, "gradient": 0, "evaluations": 0}
 
@@ -367,6 +369,25 @@ class CasadiNewton(Solver):
                 return zt, out
             t *= self.beta
         return None
+
+
+def _check_trace(mcp: MCP, F_traced, z) -> None:
+    """Refuse a trace that silently lost track of the symbols (e.g. ``np.asarray(z, float)``)."""
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        Ft = np.asarray(F_traced(z), dtype=float).reshape(-1)
+        try:
+            Fn = np.asarray(mcp.F(z), dtype=float).reshape(-1)
+        except Exception:  # noqa: BLE001 - the message below says what to do
+            Fn = np.full(Ft.shape, np.nan)
+    ok = Fn.shape == Ft.shape and np.allclose(Ft, Fn, rtol=1e-9, atol=1e-12 * (1 + np.abs(Fn).max(
+        initial=0.0)))
+    if not ok:
+        raise UnsupportedProblem(
+            "solver 'casadi_newton' could not trace F with CasADi symbols: at the starting point "
+            f"the traced F gives {Ft[:3]} but F gives {Fn[:3]} (a conversion to float or a "
+            "math-module call drops the symbols); write F with arithmetic, numpy ufuncs or "
+            "casadi functions, or give the MCP a jac= (then CasADi is not used)")
 
 
 def _combine(Da, Db, JF):

@@ -1,7 +1,7 @@
 """CVXPY for the same problems as ``osqp`` (convex QPs and symmetric PSD LCPs), any conic backend.
 
 The QP ``min 1/2 x'Px + q'x, l <= Ax <= u`` is written once per *shape* as a parameterised
-(DPP) CVXPY problem
+(DPP) CVXPY problem (for small problems; see ``parameters`` for large sparse ones)
 
     min 1/2 ||L x||^2 + q'x   s.t.   A_eq x == b_eq,  A_lo x >= l_lo,  A_hi x <= u_hi
 
@@ -43,6 +43,10 @@ _PIP = {"CLARABEL": "clarabel", "OSQP": "osqp", "SCS": "scs", "ECOS": "ecos", "P
 
 
 _DEFAULT_EPS = {"CLARABEL": 1e-12}
+#: Options of the one retry after a failed solve (CLARABEL cycles on some rank-1 QPs with its
+#: default equilibration; without it, and with shorter steps, it converges).
+_FALLBACK = {"CLARABEL": {"equilibrate_enable": False, "max_step_fraction": 0.9,
+                          "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}}
 
 
 def _tolerances(backend: str, eps: float, max_iter: int | None) -> dict:
@@ -95,6 +99,30 @@ def _parameterised(n: int, ne: int, nl: int, nh: int):
     return entry, True
 
 
+def _with_constants(cp, qp: QP, eq, lo, hi, psd_rtol: float):
+    """The problem with ``P`` and ``A`` as sparse constants (built for this call only)."""
+    import scipy.sparse as sp
+    from ..errors import UnsupportedProblem
+    from ..problems import lambda_min_sym
+    if qp.n <= 2000 and lambda_min_sym(qp.P) < -psd_rtol:
+        raise UnsupportedProblem(
+            f"solver 'cvxpy' needs a convex QP: P is indefinite; solvers for nonconvex "
+            "complementarity problems: lemke, enumeration, casadi_newton")
+    x = cp.Variable(qp.n, name="x")
+    A = sp.csr_matrix(qp.A)
+    P = sp.csc_matrix(qp.P)
+    cons = {}
+    if eq.size:
+        cons["eq"] = A[eq] @ x == qp.l[eq]
+    if lo.size:
+        cons["lo"] = A[lo] @ x >= qp.l[lo]
+    if hi.size:
+        cons["hi"] = A[hi] @ x <= qp.u[hi]
+    prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(P)) + qp.q @ x),
+                      list(cons.values()))
+    return {"problem": prob, "x": x, "cons": cons}
+
+
 @dataclass(frozen=True)
 class CVXPY(Solver):
     """CVXPY with a selectable backend on a QP (or the QP view of a PSD symmetric LCP).
@@ -115,6 +143,20 @@ class CVXPY(Solver):
         Extra backend options (override the mapped tolerances).
     psd_rtol : float
         Eigenvalues of ``P`` above ``-psd_rtol * max|eig|`` count as zero when factoring.
+    parameters : {"auto", "always", "never"}
+        ``"always"``: the DPP problem with dense parameters ``L, A`` built once per shape and
+        re-solved with new values; ``"never"``: a problem with sparse constants built for each
+        call; ``"auto"``: parameters when ``n (n + m) <= max_parameters``. Dense parameters
+        make CVXPY's per-solve parameter mapping cost grow like ``n (n + m)`` (seconds at
+        ``n = 400``), while a sparse rebuild costs tens of milliseconds there.
+    max_parameters : int
+        The ``"auto"`` threshold on ``n (n + m)``.
+    polish : bool
+        Refine an optimal answer by an active-set solve (:meth:`lcp_basal.problems.QP.polish`),
+        kept only when it lowers the KKT residual; it makes interior-point answers exact.
+    retry : bool
+        After a failed backend solve (not optimal, not infeasible), solve once more with the
+        backend's fallback options (CLARABEL: no equilibration, step fraction 0.9, eps 1e-10).
     """
 
     name = "cvxpy"
@@ -125,6 +167,10 @@ class CVXPY(Solver):
     max_iter: int | None = None
     options: tuple = field(default=())
     psd_rtol: float = 1e-10
+    parameters: str = "auto"
+    max_parameters: int = 20_000
+    polish: bool = True
+    retry: bool = True
 
     def __post_init__(self):
         if not isinstance(self.backend, str) or not self.backend:
@@ -140,6 +186,9 @@ class CVXPY(Solver):
             raise ValueError(f"CVXPY.options = {self.options!r} must be a dict or (name, value) "
                              "pairs") from None
         object.__setattr__(self, "options", opts)
+        if self.parameters not in ("auto", "always", "never"):
+            raise ValueError(f"CVXPY.parameters = {self.parameters!r}; choose 'auto', 'always' "
+                             "or 'never'")
         if self.eps is not None and not self.eps > 0:
             raise ValueError(f"CVXPY.eps = {self.eps!r} must be > 0")
         for k in ("tol", "psd_rtol"):
@@ -167,37 +216,41 @@ class CVXPY(Solver):
         t0 = time.perf_counter()
         view = qp_view(problem)
         qp = view.problem
-        L = _factor(qp.P, self.psd_rtol)
         eq, lo, hi = qp._rows()
-        entry, fresh = _parameterised(qp.n, eq.size, lo.size, hi.size)
-        A = qp.A.toarray() if hasattr(qp.A, "toarray") else np.asarray(qp.A)
-        par = entry["par"]
-        par["L"].value, par["q"].value = L, qp.q
-        if eq.size:
-            par["A_eq"].value, par["b_eq"].value = A[eq], qp.l[eq]
-        if lo.size:
-            par["A_lo"].value, par["l_lo"].value = A[lo], qp.l[lo]
-        if hi.size:
-            par["A_hi"].value, par["u_hi"].value = A[hi], qp.u[hi]
+        mode = self.parameters
+        if mode == "auto":
+            mode = "always" if qp.n * (qp.n + qp.m) <= self.max_parameters else "never"
+        if mode == "always":
+            L = _factor(qp.P, self.psd_rtol)
+            entry, fresh = _parameterised(qp.n, eq.size, lo.size, hi.size)
+            A = qp.A.toarray() if hasattr(qp.A, "toarray") else np.asarray(qp.A)
+            par = entry["par"]
+            par["L"].value, par["q"].value = L, qp.q
+            if eq.size:
+                par["A_eq"].value, par["b_eq"].value = A[eq], qp.l[eq]
+            if lo.size:
+                par["A_lo"].value, par["l_lo"].value = A[lo], qp.l[lo]
+            if hi.size:
+                par["A_hi"].value, par["u_hi"].value = A[hi], qp.u[hi]
+        else:
+            entry, fresh = _with_constants(cp, qp, eq, lo, hi, self.psd_rtol), True
         x0 = warm_start.z if isinstance(warm_start, Solution) else warm_start
         if isinstance(x0, dict):
             x0 = x0.get("x", x0.get("z"))
         if x0 is None:
             x0 = qp.x0
-        if x0 is not None and np.size(x0) == qp.n:
-            entry["x"].value = np.asarray(x0, dtype=float)
         eps = self.eps if self.eps is not None else _DEFAULT_EPS.get(self.backend, 1e-9)
         opts = {**_tolerances(self.backend, eps, self.max_iter), **dict(self.options)}
         prob = entry["problem"]
         t1 = time.perf_counter()
-        message = ""
-        try:
-            with quiet_stdout(), warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)   # "solution may be inaccurate"
-                prob.solve(solver=self.backend, verbose=False, warm_start=True, **opts)
-            backend_status = prob.status
-        except cp.error.SolverError as exc:
-            backend_status, message = "solver_error", f"{self.backend}: {exc}"
+        backend_status, message = self._run(cp, prob, entry["x"], x0, opts)
+        retried = False
+        if self.retry and backend_status not in (cp.OPTIMAL, cp.INFEASIBLE, cp.UNBOUNDED):
+            retried = True
+            first = backend_status
+            fallback = {**opts, **_FALLBACK.get(self.backend, {}), **dict(self.options)}
+            backend_status, message = self._run(cp, prob, entry["x"], x0, fallback)
+            message = message or f"retried after {first!r} with {_FALLBACK.get(self.backend)}"
         t2 = time.perf_counter()
         status = {
             cp.OPTIMAL: Status.SOLVED,
@@ -212,13 +265,19 @@ class CVXPY(Solver):
         for k, rows, sign in (("eq", eq, 1.0), ("lo", lo, -1.0), ("hi", hi, 1.0)):
             if k in cons and cons[k].dual_value is not None:
                 y[rows] += sign * np.asarray(cons[k].dual_value, dtype=float).reshape(-1)
+        polished = False
+        if self.polish and status is Status.SOLVED:
+            xp, yp = qp.polish(x, y)
+            polished = not np.array_equal(xp, x)
+            x, y = xp, yp
         z, info = view.lift(x)
         info.update({"y": y} if isinstance(problem, QP) else {"qp_dual": y})
+        info.update(polished=polished)
         stats = prob.solver_stats
         iters = int(getattr(stats, "num_iters", 0) or 0) if stats is not None else 0
         compile_time = float(getattr(prob, "compilation_time", 0.0) or 0.0)
         info.update(backend=self.backend, backend_status=backend_status, compiled=fresh,
-                    compilation_time=compile_time)
+                    compilation_time=compile_time, retried=retried)
         if status is Status.SOLVED:
             nat = residuals_of(problem, z, info).natural
             message = f"{self.backend} via CVXPY: optimal; natural-map residual {nat:.3g}"
@@ -231,6 +290,24 @@ class CVXPY(Solver):
         return Solution(z=z, status=status, message=message, iterations=iters,
                         setup_time=(t1 - t0) + compile_time,
                         solve_time=max(t2 - t1 - compile_time, 0.0), info=info)
+
+
+    def _run(self, cp, prob, x, x0, opts):
+        """One backend solve: ``(cvxpy status, message)``; ``x`` never keeps a stale value."""
+        x.value = None if x0 is None or np.size(x0) != x.size else np.asarray(x0, dtype=float)
+        try:
+            with quiet_stdout(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)   # "solution may be inaccurate"
+                # CVXPY's warm start re-uses CLARABEL's workspace through update(), which made
+                # later solves fail; an interior-point method gains nothing from it anyway
+                prob.solve(solver=self.backend, verbose=False,
+                           warm_start=self.backend != "CLARABEL", **opts)
+            if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+                x.value = None
+            return prob.status, ""
+        except cp.error.SolverError as exc:
+            x.value = None
+            return "solver_error", f"{self.backend}: {exc}"
 
 
 def _factor(P, psd_rtol: float) -> np.ndarray:
