@@ -150,7 +150,14 @@ from lcp_basal.errors import ConvergenceError
 from lcp_basal.formulation import Formulation, State
 from lcp_basal_formulations._fixed_grid_step import Column, FixedGridStep
 
-__all__ = ["FixedGrid", "FixedGridData", "reference_thickness"]
+__all__ = ["FixedGrid", "FixedGridData", "reference_thickness", "OSQP_SETTINGS"]
+
+#: OSQP settings that suit these steps, for the time loop's solver too
+#: (``simulate(..., solver="osqp", solver_options=OSQP_SETTINGS)``): moderate ADMM tolerances
+#: let the polishing find the exact active set (tighter ones stall on the degenerate steps of a
+#: layer sliding at its yield stress), and a loose acceptance ``tol`` leaves the final word to
+#: :attr:`FixedGrid.accept_residual`, which re-solves a coarse answer.
+OSQP_SETTINGS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "tol": 1e-4}
 
 
 @dataclass(frozen=True)
@@ -239,10 +246,16 @@ class FixedGrid(Formulation):
         find the exact active set; tighter ADMM tolerances stall on the degenerate steps of a
         layer sliding at the yield stress (a fragile bed tilted without walls).
     fallback_solver : str, Solver or None
-        Tried when the front solver fails or misses ``accept_residual`` (CLARABEL via ``cvxpy``).
+        Tried when the front solver misses ``accept_residual`` (CLARABEL via ``cvxpy``).
+    fallback_solver_options : dict or None
+        Its settings.
     accept_residual : float
         Natural-map residual (a relative velocity error, see the scaling of the step) a
-        solution must reach for the front to be read from it; a coarser one is solved again.
+        solution must reach for the front to be read from it; a coarser one (also the time
+        loop's) is solved again by the front solver, then the fallback.
+    max_residual : float
+        When neither reaches ``accept_residual``, the better of their solutions is used if its
+        residual is below this; otherwise :class:`~lcp_basal.errors.ConvergenceError`.
     velocity_rtol : float
         Velocities below ``velocity_rtol * max(max(u), (g_perp h_ref)^(1/2))`` count as rest (and
         are set to 0).
@@ -256,9 +269,12 @@ class FixedGrid(Formulation):
     dy: float | None = None
     front_solver: object = "osqp"
     front_solver_options: dict | None = field(
-        default_factory=lambda: {"eps_abs": 1e-7, "eps_rel": 1e-7}, hash=False)
+        default_factory=lambda: dict(OSQP_SETTINGS), hash=False)
     fallback_solver: object = "cvxpy"
+    fallback_solver_options: dict | None = field(
+        default_factory=lambda: {"tol": 1e-4}, hash=False)
     accept_residual: float = 1e-6
+    max_residual: float = 1e-4
     velocity_rtol: float = 1e-7
     max_passes: int = 100000
 
@@ -424,23 +440,25 @@ class FixedGrid(Formulation):
                             FixedGridData(col, None, len(sizes), tuple(sizes), tuple(residuals)))
 
     def _solve(self, step: FixedGridStep, t_new: float):
-        """Solve a (re-)posed step with the front solver, then the fallback, keeping the first
-        solution that is solved with a natural-map residual <= ``accept_residual``."""
+        """Solve a (re-)posed step with the front solver, then the fallback: the first solution
+        with a natural-map residual <= ``accept_residual`` is kept, else the best one if it is
+        <= ``max_residual`` (whatever status the solver gave it)."""
         chain = [(self.front_solver, self.front_solver_options)]
         if self.fallback_solver is not None:
-            chain.append((self.fallback_solver, None))
-        best, msgs = None, []
+            chain.append((self.fallback_solver, self.fallback_solver_options))
+        best, best_res, msgs = None, math.inf, []
         for spec, opts in chain:
             solver = _solver(spec, tuple(sorted(dict(opts or {}).items())))
             sol = solver.solve(step)
             res = _natural(sol)
-            if sol.status.ok and res <= self.accept_residual:
+            if math.isfinite(res) and res <= self.accept_residual \
+                    and np.all(np.isfinite(sol.z)):
                 return sol
             msgs.append(f"{getattr(solver, 'name', solver)!r}: {sol.status.value} "
                         f"({sol.message}), residual {res:.3g}")
-            if sol.status.ok and math.isfinite(res) and (best is None or res < _natural(best)):
-                best = sol
-        if best is not None:
+            if math.isfinite(res) and res < best_res and np.all(np.isfinite(sol.z)):
+                best, best_res = sol, res
+        if best is not None and best_res <= self.max_residual:
             return best
         raise ConvergenceError(
             f"fixed_grid: the step to t = {t_new:.6g} s (front face {step.column.k}, "
@@ -500,11 +518,19 @@ class FixedGrid(Formulation):
             gb = (4.0 * u[M - 1] - u[M - 2]) / (2.0 * dy) if M >= 2 else u[M - 1] / dy
             n_sheared = M
         elif fragile:
-            h = self._fragile_front(step, u, col)
+            h = self._deficit_front(step, u, col)
+            if h is None:  # D >= 0 on the lowest sheared face only through round-off
+                h = (col.k - 0.5) * dy
             mode, gb = None, 0.0
             n_sheared = col.k
         else:
             h = col.k * dy + col.ell
+            if col.ell == 0.0:
+                # a front resting on node k: where the flow's stress has dropped to tan_phi_c
+                # (a detraining front, gamma_b = 0) it is placed like a fragile one
+                hd = self._deficit_front(step, u, col)
+                if hd is not None:
+                    h = min(hd, h)
             if col.ell > 0.0:
                 gb = (u[col.k] - u[col.k + 1]) / col.ell
             else:  # front exactly at node k: the lowest sheared face carries the basal shear
@@ -517,22 +543,21 @@ class FixedGrid(Formulation):
         return self._state(t_new, col, u, h, mode, gb, gmax, data, h_old=state.h, dt=step.dt)
 
     @staticmethod
-    def _fragile_front(step: FixedGridStep, u, col: Column) -> float:
-        """Sub-cell front of a fragile bed: zero of the interpolated stress deficit."""
+    def _deficit_front(step: FixedGridStep, u, col: Column):
+        """Zero of the stress deficit ``D = tan_phi_c sigma - tau`` interpolated linearly between
+        the lowest sheared face ``k - 1`` and the front face ``k`` below the base node at rest
+        (``tau`` from :meth:`FixedGridStep.stresses`); ``None`` when ``D`` does not change sign
+        there."""
         k, dy = col.k, col.dy
-        j = k - 1  # lowest sheared face (between node k-1 and the base node k)
+        j = k - 1
         if j < 0 or k >= step.n_free:
-            return k * dy
+            return None
         tau = step.stresses(u[:step.n_free])
         D = step.tan_phi_c * step.sigma[j:k + 1] - tau[j:k + 1]
         Dj, Dk = float(D[0]), float(D[-1])
-        if Dj >= 0.0:
-            frac = 0.0
-        elif Dk <= Dj:
-            frac = 1.0
-        else:
-            frac = min(max(-Dj / (Dk - Dj), 0.0), 1.0)
-        return (j + 0.5 + frac) * dy
+        if not (Dj < 0.0 <= Dk):
+            return None
+        return (j + 0.5 + min(-Dj / (Dk - Dj), 1.0)) * dy
 
     def _state(self, t, col: Column, u, h, mode, gb, gmax, data, h_old=None, dt=None) -> State:
         dy = col.dy
