@@ -88,20 +88,9 @@ def _list() -> int:
     print("solvers:")
     for name, cls in solvers.items():
         print(f"  {name:22s} accepts {', '.join(c.__name__ for c in cls.accepts)}")
-    print("working pairs (formulation / solver):")
-    for fname, f in forms.items():
-        for sname, s in solvers.items():
-            if any(issubclass(p, a) for p in f.poses for a in s.accepts):
-                print(f"  {fname} / {sname}")
-    return 0
-
-
-def _figures(args) -> int:
-    from .figures import FIGURES, make
-    for name in FIGURES:
-        out = make(name, args.out, quick=args.quick)
-        print(f"{name}: {out.png}  (tables: {out.csv.name}, {out.md.name})")
-        print(out.table.to_markdown())
+    print("working pairs (formulation / solver), probed on one step of columbia-decelerating:")
+    for fname, sname, verdict in registry.working_pairs():
+        print(f"  {fname} / {sname}" + ("" if verdict == "ok" else f"   -- {verdict}"))
     return 0
 
 

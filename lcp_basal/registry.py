@@ -91,3 +91,36 @@ def _with_options(obj, options):
         return obj
     from dataclasses import replace
     return replace(obj, **options)
+
+
+def working_pairs(probe: bool = True, cells: int = 16) -> list:
+    """``(formulation, solver, verdict)`` for every registered pair whose classes fit.
+
+    A class fit (the formulation poses a subclass of a class the solver accepts) is necessary
+    but not sufficient: a solver may still refuse an instance (``enumeration`` enumerates only
+    small problems). With ``probe=True`` each pair solves one step of a probe scene (the
+    built-in ``columbia-decelerating``, a flowing start, ``cells`` cells) and the verdict is
+    ``"ok"`` or the solver's refusal; with ``probe=False`` every class fit is ``"ok"``.
+    """
+    from .errors import LcpBasalError
+    from .scene import builtin_scene
+    forms = loadable(FORMULATION_GROUP)
+    solvers = loadable(SOLVER_GROUP)
+    scene = builtin_scene("columbia-decelerating") if probe else None
+    out = []
+    for fname, fcls in forms.items():
+        problem = None
+        if probe:
+            form = fcls(cells=cells)
+            problem = form.pose(scene, form.initial_state(scene), 0.005, 0.005)
+        for sname, scls in solvers.items():
+            if not any(issubclass(p, a) for p in fcls.poses for a in scls.accepts):
+                continue
+            verdict = "ok"
+            if problem is not None:
+                try:
+                    scls().solve(problem)
+                except LcpBasalError as exc:
+                    verdict = f"refused: {exc}"
+            out.append((fname, sname, verdict))
+    return out

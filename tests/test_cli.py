@@ -99,4 +99,6 @@ def test_scenes_lists_the_builtins(capsys):
 def test_list_shows_working_pairs(capsys):
     assert main(["list"]) == 0
     out = capsys.readouterr().out
-    assert "moving_grid / enumeration" in out
+    assert "moving_grid / enumeration\n" in out
+    # a class fit that the solver refuses on a real step is shown with the reason
+    assert "fixed_grid / enumeration   -- refused: solver 'enumeration' would enumerate" in out

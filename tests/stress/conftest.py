@@ -6,15 +6,7 @@ import pytest
 from lcp_basal import registry
 
 
-def working_pairs():
-    """(formulation, solver) names of every registered pair whose classes fit."""
-    forms = registry.loadable(registry.FORMULATION_GROUP)
-    solvers = registry.loadable(registry.SOLVER_GROUP)
-    return [(f, s) for f, fc in forms.items() for s, sc in solvers.items()
-            if any(issubclass(p, a) for p in fc.poses for a in sc.accepts)]
-
-
-PAIRS = working_pairs()
+PAIRS = [(f, s) for f, s, verdict in registry.working_pairs() if verdict == "ok"]
 PAIR_IDS = [f"{f}/{s}" for f, s in PAIRS]
 
 
