@@ -14,7 +14,7 @@ part ``a`` and a bound ``c >= |x_k - a|`` of its entrainment slip. The QP is OSQ
 
 ``P`` is the kinetic diagonal ``w_i/dt`` plus the viscous Laplacian ``sum_f (nu_f/dy) x_f^2`` on the
 velocity block, and ``nu_k/ell`` on ``a``; ``q`` carries the driving, the wall friction and the
-yield strengths. ``nnz(P) <= 3n + 1``, ``nnz(A) <= 5n + 6``.
+yield strengths. ``nnz(P) <= 3n``, ``nnz(A) <= 7n + 6``: the work per step is linear in ``n``.
 
 Scaling: the posed QP is ``E`` divided by ``dy U^2 / dt`` in the variables ``x / U``, with the
 velocity scale ``U = (g_perp h_ref)^(1/2)``: ``P -> (dt/dy) P``, ``q -> (dt/(dy U)) q``, ``A``

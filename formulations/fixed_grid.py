@@ -519,8 +519,6 @@ class FixedGrid(Formulation):
             n_sheared = M
         elif fragile:
             h = self._deficit_front(step, u, col)
-            if h is None:  # D >= 0 on the lowest sheared face only through round-off
-                h = (col.k - 0.5) * dy
             mode, gb = None, 0.0
             n_sheared = col.k
         else:
@@ -528,7 +526,7 @@ class FixedGrid(Formulation):
             if col.ell == 0.0:
                 # a front resting on node k: where the flow's stress has dropped to tan_phi_c
                 # (a detraining front, gamma_b = 0) it is placed like a fragile one
-                hd = self._deficit_front(step, u, col)
+                hd = self._deficit_front(step, u, col, strict=True)
                 if hd is not None:
                     h = min(hd, h)
             if col.ell > 0.0:
@@ -543,21 +541,27 @@ class FixedGrid(Formulation):
         return self._state(t_new, col, u, h, mode, gb, gmax, data, h_old=state.h, dt=step.dt)
 
     @staticmethod
-    def _deficit_front(step: FixedGridStep, u, col: Column):
+    def _deficit_front(step: FixedGridStep, u, col: Column, strict: bool = False):
         """Zero of the stress deficit ``D = tan_phi_c sigma - tau`` interpolated linearly between
         the lowest sheared face ``k - 1`` and the front face ``k`` below the base node at rest
-        (``tau`` from :meth:`FixedGridStep.stresses`); ``None`` when ``D`` does not change sign
-        there."""
+        (``tau`` from :meth:`FixedGridStep.stresses`), kept in ``[y_{k-1/2}, y_{k+1/2}]``.
+        ``strict``: ``None`` unless ``D`` changes sign there."""
         k, dy = col.k, col.dy
         j = k - 1
         if j < 0 or k >= step.n_free:
-            return None
+            return None if strict else max(k, 0) * dy
         tau = step.stresses(u[:step.n_free])
         D = step.tan_phi_c * step.sigma[j:k + 1] - tau[j:k + 1]
         Dj, Dk = float(D[0]), float(D[-1])
-        if not (Dj < 0.0 <= Dk):
+        if strict and not (Dj < 0.0 <= Dk):
             return None
-        return (j + 0.5 + min(-Dj / (Dk - Dj), 1.0)) * dy
+        if Dj >= 0.0:
+            frac = 0.0
+        elif Dk <= Dj:
+            frac = 1.0
+        else:
+            frac = min(-Dj / (Dk - Dj), 1.0)
+        return (j + 0.5 + frac) * dy
 
     def _state(self, t, col: Column, u, h, mode, gb, gmax, data, h_old=None, dt=None) -> State:
         dy = col.dy
