@@ -319,6 +319,8 @@ class CasadiNewton(Solver):
                            "function that is not a solution, or a badly scaled problem")
                 break
         zz, info = view.lift(z)
+        if isinstance(problem, QP) and status is Status.SOLVED:
+            zz, info["y"] = problem.polish(zz, info["y"])
         info.update(merit=self.merit, jacobian=jac_source, merit_value=psi, **counts)
         if status is Status.SOLVED:
             core = residuals_of(problem, zz, info).natural

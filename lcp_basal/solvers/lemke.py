@@ -25,7 +25,9 @@ the split ``u = u+ - u-`` of free variables otherwise (``mlcp="auto"``).
 At the end the basic solution is *polished*: with ``alpha`` the basic ``z``, the system
 ``M[alpha, alpha] z_alpha = -q_alpha`` is solved directly (plus one refinement step) and kept
 when it lowers the natural-map residual. The tableau is refactorised from the basis every
-``refactor_every`` pivots to bound round-off drift.
+``refactor_every`` pivots to bound round-off drift. A QP's answer is further polished on its
+own active set (:meth:`lcp_basal.problems.QP.polish`), which matters for a QP with a singular
+``P`` whose KKT system reaches Lemke through the (larger, worse conditioned) split view.
 """
 
 from __future__ import annotations
@@ -58,8 +60,9 @@ class Lemke(Solver):
         Ratios within ``tie_tol`` (relative) of the minimum are ties in the lexicographic test.
     covering : tuple of float, optional
         The covering vector ``d > 0`` (default all ones).
-    refactor_every : int
-        Recompute the tableau from the basis after this many pivots.
+    refactor_every : int, optional
+        Recompute the tableau from the basis after this many pivots (default ``max(50, n)``,
+        which keeps the ``O(n^3)`` refactorisation at the ``O(n^2)`` cost of the pivots).
     mlcp : {"auto", "schur", "split"}
         Reduction of an MLCP (and of a QP's KKT system) to an LCP.
     """
@@ -71,7 +74,7 @@ class Lemke(Solver):
     pivot_tol: float = 1e-10
     tie_tol: float = 1e-9
     covering: tuple | None = None
-    refactor_every: int = 50
+    refactor_every: int | None = None
     mlcp: str = "auto"
 
     def __post_init__(self):
@@ -82,9 +85,10 @@ class Lemke(Solver):
         for k in ("pivot_tol", "tie_tol"):
             if not 0 < getattr(self, k) < 1:
                 raise ValueError(f"Lemke.{k} = {getattr(self, k)!r} must be in (0, 1)")
-        if not (isinstance(self.refactor_every, int) and self.refactor_every > 0):
+        if self.refactor_every is not None and not (isinstance(self.refactor_every, int)
+                                                    and self.refactor_every > 0):
             raise ValueError(f"Lemke.refactor_every = {self.refactor_every!r} must be a "
-                             "positive integer")
+                             "positive integer (or None: max(50, n))")
         if self.mlcp not in ("auto", "schur", "split"):
             raise ValueError(f"Lemke.mlcp = {self.mlcp!r}; choose 'auto', 'schur' or 'split'")
         if self.covering is not None:
@@ -106,6 +110,8 @@ class Lemke(Solver):
         t1 = time.perf_counter()
         y, status, message, pivots = self._lemke(lcp)
         z, info = view.lift(y)
+        if isinstance(problem, QP) and status is Status.SOLVED:
+            z, info["y"] = problem.polish(z, info["y"])     # round-off of a large KKT view
         info = {**info, "pivots": pivots, "lcp_size": lcp.n}
         if status is Status.SOLVED:
             nat = residuals_of(problem, z, info).natural
@@ -126,6 +132,7 @@ class Lemke(Solver):
         d = np.ones(n) if self.covering is None else np.asarray(self.covering, dtype=float)
         if d.size != n:
             raise ValueError(f"Lemke.covering has {d.size} entries; this LCP has n = {n}")
+        refactor_every = self.refactor_every or max(50, n)
         # columns: w_0..w_{n-1}, z_0..z_{n-1}, z0 (index 2n); the system is C x = q
         C = np.hstack([np.eye(n), -M, -d[:, None]])
         basis = np.arange(n)                      # w basic
@@ -142,7 +149,7 @@ class Lemke(Solver):
             leaving = basis[r]
             basis[r] = entering
             pivots += 1
-            if pivots % self.refactor_every == 0:
+            if pivots % refactor_every == 0:
                 Binv = np.linalg.inv(C[:, basis])
                 b = Binv @ q
             if leaving == 2 * n:
@@ -170,15 +177,14 @@ class Lemke(Solver):
 
     @staticmethod
     def _pivot(Binv, b, col, r):
+        """Pivot on row ``r`` of the column ``col`` (in place; returns the arrays)."""
         piv = col[r]
-        Binv = Binv.copy()
-        b = b.copy()
         Binv[r] /= piv
         b[r] /= piv
-        others = np.arange(col.size) != r
-        f = col[others][:, None]
-        Binv[others] -= f * Binv[r]
-        b[others] -= f[:, 0] * b[r]
+        f = col.copy()
+        f[r] = 0.0
+        Binv -= np.outer(f, Binv[r])
+        b -= f * b[r]
         return Binv, b
 
     @staticmethod
