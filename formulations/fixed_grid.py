@@ -90,10 +90,12 @@ node 0 free), the brittle cut length ``ell``, and ``on_floor``. Free flow nodes 
   so the switch is continuous -- and the new front face rigid-plastic at ``tan_phi_e``,
   ``ell = 0``) and solved again, until the front stays inside a cell. The front thus passes as
   many faces per step as the dynamics ask for.
-* **Entrainment, fragile**: the front face yields (``x_k > 0``): re-pose with the front ``s``
-  faces deeper, ``s = 1, 2, 4, ...`` within one step (harmless for a fragile bed: a face that is
-  labelled sheared but does not yield is exactly a bed face, since the labels only change a
-  bound that is not reached), until it holds.
+* **Entrainment, fragile**: the front face yields (``x_k > 0``): re-pose with the front at the
+  first face below that holds the static continuation of the stress (the bed at rest under the
+  flow with full wall friction; an over-estimate of the load, hence of the depth), or ``s = 1,
+  2, 4, ...`` faces deeper if that is further, until it holds. Overshooting is harmless for a
+  fragile bed: a face labelled sheared that does not yield is exactly a bed face (the labels
+  only change a bound that is not reached), and the detrainment rule below trims it.
 * **Floor**: the front reaching node ``M`` of a floor makes every face sheared (``on_floor``).
 * **Detrainment** (both kinds): faces that stop shearing at the base rejoin the bed: after the
   loop, with ``j`` the deepest moving node, nodes below ``j + 1`` are bed again and the front
@@ -105,34 +107,58 @@ node 0 free), the brittle cut length ``ell``, and ``on_floor``. Free flow nodes 
 
 The loop lives in :meth:`FixedGrid.read`: the time loop's solver solves the posed step; when the
 front passes a face, ``read`` re-poses and solves with the formulation's ``front_solver`` (a
-registered solver, ``osqp`` by default) until the front holds. Most steps are one solve; a step
-in which the front passes ``p`` faces costs ``p + 1`` (brittle) or ``~log2 p + 1`` (fragile)
-solves, reported in ``State.data.passes``. (Moving the loop into the time loop needs ``read`` to be
-allowed to return a problem to solve again -- a change to the shared seam, proposed, not made.)
+registered solver: ``osqp`` with :data:`OSQP_SETTINGS` by default, then ``fallback_solver``,
+CLARABEL through ``cvxpy``) until the front holds. A time-loop solution whose residual exceeds
+``accept_residual`` is solved again the same way before the front is read from it. Most steps
+are one solve; a step in which a brittle front passes ``p`` nodes costs ``p + 1`` solves, a
+fragile jump two or three; the count and the sizes are in ``State.data``. (Moving the loop into
+the time loop needs ``read`` to be allowed to return a problem to solve again -- a change to the
+shared seam, proposed, not made.)
 
-"Moving" means ``u_i > velocity_rtol * max(u)``; smaller velocities are set to zero (solver
-round-off), which makes the front, the modes and arrest well defined.
+"Moving" means ``u_i > velocity_rtol * max(max(u), (g_perp h_ref)^(1/2))``; smaller velocities
+are set to zero (solver round-off), which makes the front, the modes and arrest well defined.
+
+Why a cut cell
+--------------
+The literal face-by-face front -- the face below the base node at ``tan_phi_e``, dropping to a
+sheared face ``tan_phi_c sigma + nu x/dy`` once it yields -- is inconsistent for a brittle bed:
+just after a face yields its shear ``x/dy`` is small, so the basal stress drops below
+``tan_phi_e sigma`` by ``O(1)`` for a while after every passage, the flow feels a weaker bed
+on average, and the front runs ahead (on ``parez-brittle-start`` at 200 cells: ``h`` 15 % and
+the surface velocity 11 % too large at 10 s, converging only like ``dy^(0.5..0.7)``). The cut
+cell keeps the basal stress at ``tan_phi_e sigma`` while entraining whatever the front's position
+in the cell, and the switch to a sheared face at a node is continuous; the same scene is then
+within 0.2 % (from the similarity state at 5 s) at 200 cells. A fragile bed has no drop, so the
+literal front is consistent there and is what is used.
 
 Front position (sub-cell, from the stresses)
 --------------------------------------------
 * **Brittle**: ``h = y_k + ell``, where ``ell`` is where the shear stress carried across the front
   cell, ``tan_phi_c sigma + nu x/ell``, reaches the bed's erosion resistance ``tan_phi_e sigma``
-  (while entraining), and stays put in bypass.
+  (while entraining), and stays put in bypass. A front resting on a node (``ell = 0``) whose
+  flow has fallen to ``tan_phi_c`` there (detraining) is placed like a fragile one (below), never
+  below ``y_k - dy/2`` nor above ``y_k``. A brittle front comes to rest where the face centre
+  below it holds, so a steady thickness is met within ``dy/2`` (the default grid has a node on
+  ``h_e``, resp. ``h_c``, at the steepest inclination, and meets it exactly).
 * **Fragile**: with ``tau_f`` the face stress implied by the momentum balance of the nodes above
   (:meth:`FixedGridStep.stresses`, static continuation with full wall friction through the base
   node at rest), the deficit ``D = tan_phi_c sigma - tau`` is ``-nu gamma <= 0`` on the lowest
   sheared face and ``>= 0`` on the front face below the base node (it holds). ``h`` is where the
   linear interpolation of ``D`` between the two vanishes, ``y_{j+1/2} <= h <= y_{j+3/2}``: the
   depth where the flow's stress meets the bed's resistance. In the continuum ``D`` is smooth
-  through the front (the acceleration vanishes there), so this is exact for a linear ``D``.
+  through the front (the acceleration vanishes there), so this is exact for a linear ``D``; it
+  is clipped to ``y_{j+3/2}`` when ``D`` does not rise (at the jump to ``h_c/2``, where its
+  slope vanishes).
 * **Floor**: ``h = H``; rest: ``h = 0``.
 
 Reported quantities
 -------------------
 Modes from the change of ``h``: ``entrain`` / ``detrain`` / ``bypass`` (``|dh| <= 1e-12 max(h, dy)``),
-``floor`` on the floor, ``rest`` when nothing moves; ``e, d`` from ``dh/dt``. Basal shear rate:
-brittle ``x_k/ell`` (the flowing part of the cut cell, ``<= gamma_max``), fragile 0 (the front is
-placed where the shear vanishes), on the floor the one-sided second-order
+``floor`` on the floor, ``rest`` when nothing moves; ``e, d`` from ``dh/dt`` (the staircase of
+the discrete front shows in them: a brittle front waiting on a node is a ``bypass`` step).
+Basal shear rate: brittle ``x_k/ell`` (the flowing part of the cut cell, ``<= gamma_max``; on a
+node, the lowest sheared face's ``x/dy``), fragile 0 (the front is placed where the shear
+vanishes), on the floor the one-sided second-order
 ``(4 u_{M-1} - u_{M-2})/(2 dy)``. The profile is the nodes above ``h`` and ``(h, 0)``; the
 discharge its trapezoidal integral.
 """

@@ -559,3 +559,69 @@ def test_settings_are_validated():
 def test_registered_and_listed():
     assert "fixed_grid" in registry.available(registry.FORMULATION_GROUP)
     assert registry.formulation("fixed_grid", cells=10) == FixedGrid(cells=10)
+
+
+# --------------------------------------------------------------------------------------------
+# long studies (pytest -m slow)
+
+
+@pytest.mark.slow
+def test_slow_convergence_in_dy_to_400_cells():
+    """As the fast study, cells = 25..400 at dt = 1 ms over 1 s: surface-velocity slope in
+    [1, 1.6] (reached 1.3); the front within 0.05 dy of the similarity at every grid."""
+    scene, sim = similarity_profile_scene(5.0)
+    cells = np.array([25, 50, 100, 200, 400])
+    eu = []
+    for n in cells:
+        res = run(scene, t_end=1.0, dt=0.001, cells=n)
+        t = res.t + 5.0
+        eu.append(res.surface_velocity[-1] / sim.surface_velocity(t[-1]) - 1)
+        assert np.max(np.abs(res.h[1:] - sim.h(t[1:]))) < 0.05 * scene.H / n
+    assert slope(scene.H / cells, eu) == pytest.approx(1.3, abs=0.3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,t_end,dt,t_skip,tol_ripple,tol_rms", [
+    # fragile entrainment: ripple reached 0.06, 0.04, 0.025, 0.015 dy; rms <= 0.016 dy
+    ("columbia-fragile-start", 1.0, 0.005, 0.1, 0.1, 0.03),
+    # fragile detrainment: ripple reached 0.47-0.68 dy (spikes as nodes stop), rms 0.06-0.08 dy
+    ("parez-stop", 6.5, 0.005, 1.5, 0.8, 0.12),
+])
+def test_slow_staircase_of_the_fragile_front(name, t_end, dt, t_skip, tol_ripple, tol_rms):
+    """h(t) minus moving_grid's smooth h(t) (800 cells), with its smooth part (a quartic fit in
+    t) removed: the ripple left by the discrete front, in units of dy, for cells = 25..200. A
+    face-by-face (node) front would ripple by a whole dy (checked: its rms exceeds dy/4)."""
+    scene = lcp_basal.builtin_scene(name)
+    ref = reference(scene, t_end=t_end, dt=dt, cells=800)
+    for n in (25, 50, 100, 200):
+        res = run(scene, t_end=t_end, dt=dt, cells=n)
+        dy = grid_dy(scene, n)
+        sel = (res.t >= t_skip) & (ref.h > 0.1 * ref.h.max())
+        e = res.h[sel] - ref.h[sel]
+        ripple = e - np.polyval(np.polyfit(res.t[sel], e, 4), res.t[sel])
+        assert np.max(np.abs(ripple)) < tol_ripple * dy
+        assert np.std(ripple) < tol_rms * dy
+        node = np.ceil(res.h[sel] / dy - 1e-9) * dy - ref.h[sel]
+        assert np.sqrt(np.mean(node ** 2)) > 0.25 * dy
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,t_end,dt,tol_h,tol_u,t_skip", [
+    # the default resolution (cells = 200) and the scene's own dt; reached (h, u):
+    ("parez-brittle-start", 40.0, 0.05, 0.02, 0.02, 4.0),       # 1.6e-2, 1.6e-2 (start-up)
+    ("parez-fragile-start", 40.0, 0.05, 1e-12, 5e-5, 4.0),      # 0, 1.5e-5
+    ("parez-stop", 8.0, 0.005, 0.03, 1e-3, 0.8),                # 2.0e-2, 5.9e-4
+    ("columbia-fragile-start", 10.0, 0.005, 2e-3, 3e-3, 1.0),   # 9.0e-4, 2.0e-3
+    ("columbia-decelerating", 10.0, 0.005, 2e-4, 3e-4, 1.0),    # 8.0e-5, 1.4e-4
+    ("trento-brittle-start", 30.0, 0.01, 0.03, 0.04, 3.0),      # 2.1e-2, 2.8e-2 at 0.3 s
+])
+def test_slow_default_resolution_against_moving_grid(name, t_end, dt, tol_h, tol_u, t_skip):
+    scene = lcp_basal.builtin_scene(name)
+    res = run(scene, t_end=t_end, dt=dt, cells=200)
+    ref = reference(scene, t_end=t_end, dt=dt)
+    late = res.t >= t_skip
+    big = late & (ref.h > 0.1 * ref.h.max())
+    assert np.max(np.abs(res.h[big] / ref.h[big] - 1)) < tol_h
+    fast = late & (ref.surface_velocity > 0.1 * ref.surface_velocity.max())
+    assert np.max(np.abs(res.surface_velocity[fast] / ref.surface_velocity[fast] - 1)) < tol_u
+    assert np.mean(res.mode == ref.mode) > 0.98
