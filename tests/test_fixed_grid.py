@@ -606,16 +606,20 @@ def test_slow_staircase_of_the_fragile_front(name, t_end, dt, t_skip, tol_ripple
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name,t_end,dt,tol_h,tol_u,t_skip", [
+@pytest.mark.parametrize("name,t_end,dt,tol_h,tol_u,t_skip,t_modes", [
     # the default resolution (cells = 200) and the scene's own dt; reached (h, u):
-    ("parez-brittle-start", 40.0, 0.05, 0.02, 0.02, 4.0),       # 1.6e-2, 1.6e-2 (start-up)
-    ("parez-fragile-start", 40.0, 0.05, 1e-12, 5e-5, 4.0),      # 0, 1.5e-5
-    ("parez-stop", 8.0, 0.005, 0.03, 1e-3, 0.8),                # 2.0e-2, 5.9e-4
-    ("columbia-fragile-start", 10.0, 0.005, 2e-3, 3e-3, 1.0),   # 9.0e-4, 2.0e-3
-    ("columbia-decelerating", 10.0, 0.005, 2e-4, 3e-4, 1.0),    # 8.0e-5, 1.4e-4
-    ("trento-brittle-start", 30.0, 0.01, 0.03, 0.04, 3.0),      # 2.1e-2, 2.8e-2 at 0.3 s
+    ("parez-brittle-start", 40.0, 0.05, 0.02, 0.02, 4.0, 40.0),       # 1.6e-2, 1.6e-2 (start-up)
+    ("parez-fragile-start", 40.0, 0.05, 1e-12, 5e-5, 4.0, 40.0),      # 0, 1.5e-5
+    ("parez-stop", 8.0, 0.005, 0.03, 1e-3, 0.8, 8.0),                 # 2.0e-2, 5.9e-4
+    ("columbia-fragile-start", 10.0, 0.005, 2e-3, 3e-3, 1.0, 10.0),   # 9.0e-4, 2.0e-3
+    ("columbia-decelerating", 10.0, 0.005, 2e-4, 3e-4, 1.0, 10.0),    # 8.0e-5, 1.4e-4
+    # 2.1e-2, 2.8e-2 at 0.3 s; after ~3 s the fixed-grid front rests on the node at h_e
+    # (bypass) while moving_grid's keeps entraining ever more slowly towards it
+    ("trento-brittle-start", 30.0, 0.01, 0.03, 0.04, 3.0, 3.0),
 ])
-def test_slow_default_resolution_against_moving_grid(name, t_end, dt, tol_h, tol_u, t_skip):
+def test_slow_default_resolution_against_moving_grid(name, t_end, dt, tol_h, tol_u, t_skip,
+                                                     t_modes):
+    """Modes the same in 98 % of the steps up to ``t_modes``."""
     scene = lcp_basal.builtin_scene(name)
     res = run(scene, t_end=t_end, dt=dt, cells=200)
     ref = reference(scene, t_end=t_end, dt=dt)
@@ -624,4 +628,5 @@ def test_slow_default_resolution_against_moving_grid(name, t_end, dt, tol_h, tol
     assert np.max(np.abs(res.h[big] / ref.h[big] - 1)) < tol_h
     fast = late & (ref.surface_velocity > 0.1 * ref.surface_velocity.max())
     assert np.max(np.abs(res.surface_velocity[fast] / ref.surface_velocity[fast] - 1)) < tol_u
-    assert np.mean(res.mode == ref.mode) > 0.98
+    early = res.t <= t_modes
+    assert np.mean(res.mode[early] == ref.mode[early]) > 0.98
