@@ -262,28 +262,29 @@ def test_parez_brittle_start_matches_similarity_at_10s():
     assert res.h[1] > 1.5 * grid_dy(scene, 100)
 
 
-def test_parez_brittle_start_is_first_order_in_dt():
-    """cells = 100, dt = 0.1, 0.05, 0.025: fitted slopes of the errors at t = 10 s in [0.8, 1.2]
-    (reached 0.93 and 0.95)."""
-    scene = lcp_basal.builtin_scene("parez-brittle-start")
-    sim = similarity_of(scene)
-    dts = np.array([0.1, 0.05, 0.025])
-    eh, eu = [], []
-    for dt in dts:
-        res = run(scene, t_end=10.0, dt=dt, cells=100)
-        eh.append(res.h[-1] / sim.h(10.0) - 1)
-        eu.append(res.surface_velocity[-1] / sim.surface_velocity(10.0) - 1)
-    assert np.all(np.array(eh) > 0) and np.all(np.array(eu) > 0)
-    assert slope(dts, eh) == pytest.approx(1.0, abs=0.2)
-    assert slope(dts, eu) == pytest.approx(1.0, abs=0.2)
-
-
 def similarity_profile_scene(t0):
     base = lcp_basal.builtin_scene("parez-brittle-start")
     sim = similarity_of(base)
     y = np.linspace(0.0, sim.h(t0), 2001)
     return base.replace(initial=InitialState(state="profile", y=tuple(y),
                                              u=tuple(sim.u(y, t0)))), sim
+
+
+def test_first_order_in_dt_from_the_similarity_state():
+    """From the exact similarity state at t0 = 5 s to 10 s, cells = 200, dt = 0.2, 0.1, 0.05:
+    fitted slopes of the h and surface-velocity errors in [0.8, 1.2] (reached 1.04 and 1.00).
+    (From rest the singular start adds a first-step error of its own: at cells = 100 and
+    dt = 0.1 .. 0.025 the slopes are 0.90 and 0.84.)"""
+    scene, sim = similarity_profile_scene(5.0)
+    dts = np.array([0.2, 0.1, 0.05])
+    eh, eu = [], []
+    for dt in dts:
+        res = run(scene, t_end=5.0, dt=dt, cells=200)
+        eh.append(res.h[-1] / sim.h(10.0) - 1)
+        eu.append(res.surface_velocity[-1] / sim.surface_velocity(10.0) - 1)
+    assert np.all(np.array(eh) > 0) and np.all(np.array(eu) > 0)
+    assert slope(dts, eh) == pytest.approx(1.0, abs=0.2)
+    assert slope(dts, eu) == pytest.approx(1.0, abs=0.2)
 
 
 def test_convergence_in_dy_and_the_staircase_from_the_similarity_state():
