@@ -304,6 +304,11 @@ class FixedGrid(Formulation):
     velocity_rtol: float = 1e-7
     max_passes: int = 100000
 
+    def solver_defaults(self, solver_name: str) -> dict:
+        """``osqp`` at its default eps 1e-9 stalls on steps where a layer slides exactly at its
+        yield stress; :data:`OSQP_SETTINGS` (eps 1e-7, polished) solves them."""
+        return dict(OSQP_SETTINGS) if solver_name == "osqp" else {}
+
     def __post_init__(self):
         if isinstance(self.cells, bool) or not isinstance(self.cells, (int, np.integer)) \
                 or self.cells < 4:

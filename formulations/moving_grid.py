@@ -57,13 +57,16 @@ without seeding.
 
 MCP view and scaling
 --------------------
-``z = [v_0..v_{N-1}, e, d (, phi)]``, momentum rows multiplied by ``dt`` and divided by their
-diagonal (units m/s: the residual of a row is a velocity error, whatever ``N``), shear-rate
-rows multiplied by a length ``ell`` (units m/s), the floor multiplier ``phi = ell f`` paired with
-``(H - h)/dt``. A fragile bed without floor has a free ``s = dh/dt`` instead of ``e, d`` and the
-single equation ``ell gamma_b = 0``. A layer that arrests within the step (no detrainment root
-above ``h_arrest``) ends at ``h = 0`` with ``v = 0``; at ``h <= 0`` the momentum rows read
-``v = 0`` and ``gamma_b = 0``.
+``z = [v_0..v_{N-1}, e, d (, phi)] / U``: momentum rows multiplied by ``dt`` and divided by their
+diagonal (a velocity error, whatever ``N``), shear-rate rows multiplied by a length ``ell``, the
+floor multiplier ``phi = ell f`` paired with ``(H - h)/dt``, and every row and variable divided
+by the step's velocity scale ``U = max(|v^n|, |g_perp (tan theta - tan phi_c)| dt,
+g_perp (tan phi_e - tan phi_c) dt)``: residuals are relative velocity errors, comparable across
+scenes and solvers. A fragile bed without floor has a free ``s = dh/dt`` instead of ``e, d`` and the
+single equation ``-ell gamma_b = 0``. Thinning is bounded: ``d <= (h^n - h_arrest)/dt`` (or
+``s >= -(h^n - h_arrest)/dt``), and a step that ends on that bound, with the basal shear rate
+still negative, is an arrest: the layer stops within the step and is read back as ``h = 0``,
+``v = 0``, mode ``rest``. ``h_arrest`` is a millionth of a grain diameter.
 """
 
 from __future__ import annotations
@@ -129,17 +132,42 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
         self.p_face = np.sqrt((np.arange(N) + 0.5) * self.deta)  # p_{i+1/2}, i = 0..N-1
         self.G = g_perp * (tan_theta - tan_phi_c)
         self.free_rate = self.fragile and H is None
+        # velocity scale of this step: the MCP is posed in z = (velocities, rates)/U and F/U,
+        # so residuals and solver tolerances are relative, whatever the scene
+        U = max(float(np.max(np.abs(self.v_n), initial=0.0)), abs(self.G) * self.dt,
+                g_perp * (tan_phi_e - tan_phi_c) * self.dt)
+        self.U = U if U > 0.0 and math.isfinite(U) else 1.0
         n_pairs = 1 if self.free_rate else (2 if H is None else 3)
         lb = np.full(N + n_pairs, -np.inf)
         ub = np.full(N + n_pairs, np.inf)
-        if not self.free_rate:
+        # the layer can thin to h_arrest and no further: the bound on thinning is the arrest
+        # (at it, the basal shear rate may stay negative: the flow stops within the step)
+        thin_max = max(self.h_n - h_arrest, 0.0) / (self.dt * self.U)
+        if self.free_rate:
+            lb[N] = -thin_max
+        else:
             lb[N:] = 0.0
+            ub[N + 1] = thin_max
         p = np.concatenate((self.v_n, [self.h_n, self.dt, tan_theta, g_perp, tan_phi_c,
                                        tan_phi_e, chi, D, wall, 0.0 if H is None else H,
-                                       self.ell, h_arrest]))
+                                       self.ell, h_arrest, self.U]))
         structure = ("moving_grid", N, self.free_rate, H is not None, self.from_rest)
         super().__init__(_symbolic_residual(structure), lb, ub, p, structure=structure)
         self.F = self._F  # numpy evaluation for the core's residuals (same equations)
+        self.h_guess = None
+
+    @property
+    def x0(self):
+        """Starting point for iterative solvers: the momentum solution at ``h_guess`` (built on
+        first use, so that exact solvers, which never ask, pay nothing)."""
+        if self._x0 is None and self.h_guess is not None:
+            h = min(max(self.h_guess, self.h_arrest), math.inf if self.H is None else self.H)
+            self._x0 = self.pack(self.solve_momentum(h), h)
+        return self._x0
+
+    @x0.setter
+    def x0(self, value):
+        self._x0 = value
 
     n_velocities = property(lambda self: self.N)
 
@@ -198,17 +226,18 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
     # -- the MCP view ------------------------------------------------------------------------
     def unpack(self, z):
         z = np.asarray(z, dtype=float)
-        N = self.N
-        v = z[:N]
+        N, U = self.N, self.U
+        v = U * z[:N]
         if self.free_rate:
-            h = self.h_n + self.dt * z[N]
+            h = self.h_n + self.dt * U * z[N]
         else:
-            h = self.h_n + self.dt * (z[N] - z[N + 1])
+            h = self.h_n + self.dt * U * (z[N] - z[N + 1])
         return v, h
 
     def pack(self, v, h_new):
+        U = self.U
         if self.free_rate:
-            return np.concatenate((v, [(h_new - self.h_n) / self.dt]))
+            return np.concatenate((v, [(h_new - self.h_n) / self.dt])) / U
         e = max(h_new - self.h_n, 0.0) / self.dt
         d = max(self.h_n - h_new, 0.0) / self.dt
         extra = [e, d]
@@ -218,32 +247,30 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
                 slack = self.ell * (self.gamma_max(h_new) - self.basal_shear_rate(v, h_new))
                 phi = max(-slack, 0.0)
             extra.append(phi)
-        return np.concatenate((v, extra))
+        return np.concatenate((v, extra)) / U
 
     def _F(self, z):
         N = self.N
         v, h = self.unpack(z)
+        h = max(h, self.h_arrest)  # as the symbolic F: no layer thinner than h_arrest
         F = np.empty(z.size)
-        if h <= 0.0:
-            F[:N] = v
-            gb = 0.0
-            gm = 0.0
-        else:
-            lower, diag, upper, rhs = self._system(h)
-            Av = diag * v
-            Av[1:] += lower[1:] * v[:-1]
-            Av[:-1] += upper[:-1] * v[1:]
-            F[:N] = (Av - rhs) / diag
-            gb = self.basal_shear_rate(v, h)
-            gm = self.gamma_max(h)
+        lower, diag, upper, rhs = self._system(h)
+        Av = diag * v
+        Av[1:] += lower[1:] * v[:-1]
+        Av[:-1] += upper[:-1] * v[1:]
+        F[:N] = (Av - rhs) / diag
+        gb = self.basal_shear_rate(v, h)
+        gm = self.gamma_max(h)
         if self.free_rate:
-            F[N] = self.ell * gb
-            return F
-        F[N] = self.ell * (gm - gb)
-        F[N + 1] = self.ell * gb
-        if self.H is not None:
+            F[N] = -self.ell * gb  # sign so that the arrest bound (lb) pairs with gamma_b <= 0
+        else:
+            F[N] = self.ell * (gm - gb)
+            F[N + 1] = self.ell * gb
+            if self.H is not None:
+                F[N + 2] = (self.H - h) / self.dt
+        F /= self.U
+        if self.H is not None and not self.free_rate:
             F[N] += z[N + 2]
-            F[N + 2] = (self.H - h) / self.dt
         return F
 
 
@@ -324,18 +351,34 @@ class MovingGrid(Formulation):
         if state.h == 0.0 and not self._driven(scene, t_mid):
             return None
         v_n = state.u[:-1]
-        return MovingGridStep(
+        step = MovingGridStep(
             v_n, state.h, dt, tan_theta=scene.tan_theta(t_mid), g_perp=scene.g_perp(t_mid),
             tan_phi_c=scene.tan_phi_c, tan_phi_e=scene.tan_phi_e, chi=scene.grains.chi,
             D=scene.grains.D, wall=scene.wall_coefficient, H=scene.H,
             h_scale=min(scene.grains.D, scene.H or math.inf),
             h_arrest=1e-6 * scene.grains.D)
+        step.h_guess = self._thickness_guess(scene, state, t_mid, dt)
+        return step
+
+    @staticmethod
+    def _thickness_guess(scene, state: State, t: float, dt: float) -> float:
+        """A starting thickness for iterative solvers [m]: the last rate extrapolated, or from
+        rest the fragile jump min(h_c/2, H) / the brittle similarity thickness (5.18) at dt."""
+        if state.h > 0.0:
+            return max(state.h + dt * (state.e - state.d), 0.5 * state.h)
+        tt, gp = scene.tan_theta(t), scene.g_perp(t)
+        if scene.bed.fragile:
+            return physics.fragile_jump(tt, scene.tan_phi_c, scene.W, scene.mu_w, scene.H)
+        rate = 1.5 * (tt - scene.tan_phi_e) / (scene.tan_phi_e - scene.tan_phi_c)
+        h = (rate * math.sqrt(gp) * scene.grains.chi * scene.grains.D * dt) ** (2.0 / 3.0)
+        return min(h, scene.h_e(t))
 
     def read(self, scene, state: State, problem: MovingGridStep, solution, t_new: float) -> State:
         v, h = problem.unpack(solution.z)
         mode = solution.info.get("mode")
-        if h <= problem.h_arrest:
-            h, v = 0.0, np.zeros_like(v)
+        h = settle(problem, h)
+        if h == 0.0:
+            v = np.zeros_like(v)
         if mode is None:  # a general solver: classify the step from its outcome
             mode = _classify(problem, v, h)
         if h == 0.0:
@@ -349,6 +392,21 @@ class MovingGrid(Formulation):
         if previous.h > 0.0 and state.h > 0.0:
             return {"rel_change": abs(state.h - previous.h) / previous.h}
         return None
+
+
+def settle(problem: MovingGridStep, h: float) -> float:
+    """The new thickness with changes below round-off removed.
+
+    A layer on the floor stays exactly on it, a bypass keeps ``h^n`` exactly (so ``e = d = 0``
+    exactly), and a layer on the arrest bound ``h_arrest`` has stopped (``h = 0``).
+    """
+    if problem.H is not None and abs(h - problem.H) <= 1e-12 * problem.H:
+        h = problem.H
+    if abs(h - problem.h_n) <= 1e-12 * max(problem.h_n, problem.h_scale):
+        h = problem.h_n
+    if h <= problem.h_arrest * (1.0 + 1e-6):
+        h = 0.0
+    return h
 
 
 def _classify(problem: MovingGridStep, v, h) -> str:
@@ -385,9 +443,10 @@ def _symbolic_residual(structure):
         e0 = ca.DM(np.eye(N, 1).ravel())
         eta_src = ca.DM(np.concatenate(([0.25 * de], np.arange(1, N) * de)))
         v_n = p[0:N]
-        h_n, dt, tt, gp, tpc, tpe, chi, D, wall, H, ell, h_arrest = (p[N + i] for i in range(12))
-        v = z[0:N]
-        sigma = z[N] if free_rate else z[N] - z[N + 1]
+        h_n, dt, tt, gp, tpc, tpe, chi, D, wall, H, ell, h_arrest, U = (
+            p[N + i] for i in range(13))
+        v = U * z[0:N]
+        sigma = U * (z[N] if free_rate else z[N] - z[N + 1])
         h = ca.fmax(h_n + dt * sigma, h_arrest)
         c = chi * D * ca.sqrt(gp) / h ** 1.5
         a = 0.0 if from_rest else (h - h_n) / (dt * h)
@@ -409,11 +468,12 @@ def _symbolic_residual(structure):
         Fb = -float(np.sqrt((N - 0.5) * de)) * vl / de - 0.5 * de / c * bracket
         gb = -Fb / h
         if free_rate:
-            return ca.vertcat(rows, ell * gb)
+            return ca.vertcat(rows, -ell * gb) / U
         gm = (tpe - tpc) / (chi * D) * ca.sqrt(gp * h)
         if has_floor:
-            return ca.vertcat(rows, ell * (gm - gb) + z[N + 2], ell * gb, (H - h) / dt)
-        return ca.vertcat(rows, ell * (gm - gb), ell * gb)
+            return ca.vertcat(rows / U, ell * (gm - gb) / U + z[N + 2], ell * gb / U,
+                              (H - h) / (dt * U))
+        return ca.vertcat(rows, ell * (gm - gb), ell * gb) / U
 
     F.__qualname__ = f"moving_grid_residual{structure[1:]}"
     return F

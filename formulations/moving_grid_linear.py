@@ -50,7 +50,7 @@ import scipy.sparse as sp
 from scipy.linalg import lapack
 
 from lcp_basal.problems import QP
-from lcp_basal_formulations.moving_grid import MovingGrid, MovingGridStep, _classify
+from lcp_basal_formulations.moving_grid import MovingGrid, MovingGridStep, _classify, settle
 
 __all__ = ["MovingGridLinear", "MovingGridLinearStep"]
 
@@ -143,10 +143,11 @@ class MovingGridLinear(MovingGrid):
     def read(self, scene, state, problem: MovingGridLinearStep, solution, t_new: float):
         v, h = problem.velocities(solution.z)
         nl = problem.step
-        if h <= nl.h_arrest or (problem.h_n - h) >= problem.h_n * (1 - 1e-12):
-            h, v = 0.0, np.zeros_like(v)
         if problem.H is not None and h > problem.H:
             h = problem.H  # round-off above the floor row's bound
+        h = settle(nl, h)
+        if h == 0.0:
+            v = np.zeros_like(v)
         mode = "rest" if h == 0.0 else _classify(nl, v, h)
         e = max(h - problem.h_n, 0.0) / problem.dt
         d = max(problem.h_n - h, 0.0) / problem.dt

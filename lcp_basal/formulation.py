@@ -89,6 +89,11 @@ class Formulation(abc.ABC):
         from dataclasses import replace
         return replace(state, t=t_new, e=0.0, d=0.0, mode="rest")
 
+    def solver_defaults(self, solver_name: str) -> dict:
+        """Settings this formulation recommends for the solver registered as ``solver_name``
+        (used by :func:`lcp_basal.simulate` unless the user passes their own)."""
+        return {}
+
     def warm_start(self, state: State, previous: State) -> dict | None:
         """Hints for the next solve (solvers may ignore them)."""
         return None

@@ -56,7 +56,9 @@ def simulate(scene: Scene | str, formulation="moving_grid", solver="enumeration"
         Times at which to save profiles [s]; default from the scene. The initial and final
         states are always saved. The steps land exactly on these times.
     formulation_options, solver_options : dict, optional
-        Settings of the plugins (fields of their dataclasses).
+        Settings of the plugins (fields of their dataclasses). A formulation may recommend
+        settings for a named solver (:meth:`~lcp_basal.formulation.Formulation.solver_defaults`,
+        e.g. ``fixed_grid`` for ``osqp``); ``solver_options`` override them.
     progress : bool, optional
         Show a progress bar; default: only when stderr is a terminal.
     throw : bool
@@ -75,7 +77,10 @@ def simulate(scene: Scene | str, formulation="moving_grid", solver="enumeration"
     fopts = dict(formulation_options or {})
     fopts.setdefault("cells", run.cells if cells is None else cells)
     form = _make(registry.formulation, formulation, fopts, "formulation")
-    solv = _make(registry.solver, solver, dict(solver_options or {}), "solver")
+    # the formulation may recommend settings for a named solver; the user's options win
+    sopts = dict(form.solver_defaults(solver) if isinstance(solver, str) else {})
+    sopts.update(solver_options or {})
+    solv = _make(registry.solver, solver, sopts, "solver")
     _check_pair(form, solv)
 
     times = time_grid(t_end, dt, tuple(scene.protocol.breakpoints()) + tuple(save_times))

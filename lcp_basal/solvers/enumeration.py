@@ -131,11 +131,9 @@ class Enumeration(Solver):
             return cache[h][0]
 
         def finish(h: float, mode: str, status=Status.SOLVED, msg: str = "") -> Solution:
-            if h == 0.0:
-                v = np.zeros(p.n_velocities)
-            else:
-                g(h)
-                v = cache[h][1]
+            h = max(h, p.h_arrest)  # an arrest ends on the thinning bound h_arrest
+            g(h)
+            v = cache[h][1]
             return Solution(z=p.pack(v, h), status=status, message=msg or mode,
                             iterations=evals[0], solve_time=time.perf_counter() - t0,
                             info={"mode": mode, "h": h})

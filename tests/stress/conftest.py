@@ -6,8 +6,14 @@ import pytest
 from lcp_basal import registry
 
 
+#: Pairs whose quick cases take 20-100 s each (a QP of ~2N variables per step through a conic,
+#: pivoting or dense-Newton backend): they run with ``-m stress`` only.
+SLOW_PAIRS = {("fixed_grid", "lemke"), ("fixed_grid", "cvxpy"), ("fixed_grid", "casadi_newton")}
+
 PAIRS = [(f, s) for f, s, verdict in registry.working_pairs() if verdict == "ok"]
 PAIR_IDS = [f"{f}/{s}" for f, s in PAIRS]
+PAIR_PARAMS = [pytest.param(p, id=i, marks=[pytest.mark.stress] if p in SLOW_PAIRS else [])
+               for p, i in zip(PAIRS, PAIR_IDS)]
 
 
 def residual_tolerance(solver_name: str) -> float:
@@ -27,9 +33,10 @@ def lagging_gap(request, pair, why: str):
             f"dt, the quasi-steady regime ({why}); moving_grid is exact there")))
 
 
-def check_invariants(res, scene, tol):
+def check_invariants(res, scene, tol, require_success=True):
     """The invariants every run must keep (DESIGN.md section 1)."""
-    assert res.success, res.message
+    if require_success:
+        assert res.success, res.message
     for name in ("h", "surface_velocity", "discharge", "basal_shear_rate", "e", "d"):
         assert np.all(np.isfinite(getattr(res, name))), f"{name} has NaN/inf"
     assert np.all(res.h >= 0.0)
@@ -39,7 +46,7 @@ def check_invariants(res, scene, tol):
         assert np.all(res.e[at_floor + 1] == 0.0), "entrainment through the floor"
     assert np.all(res.e >= 0.0) and np.all(res.d >= 0.0)
     assert np.all(res.e * res.d == 0.0)
-    assert np.all(res.status == "solved")
+    assert np.all(res.status == "solved") or not require_success
     # residuals are velocities; their round-off floor grows with the problem's velocity scales
     gmax = scene.gamma_max(res.h, 0.0) if not scene.bed.fragile else 0.0 * res.h
     scale = max(1.0, float(np.max(np.abs(res.surface_velocity))), float(np.max(res.h * gmax)))
@@ -48,6 +55,6 @@ def check_invariants(res, scene, tol):
         assert np.min(p.u, initial=0.0) >= -1e-9 * max(np.max(np.abs(p.u), initial=0.0), 1e-300)
 
 
-@pytest.fixture(params=PAIRS, ids=PAIR_IDS)
+@pytest.fixture(params=PAIR_PARAMS)
 def pair(request):
     return request.param

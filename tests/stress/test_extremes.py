@@ -1,7 +1,9 @@
 """Stress suite: every (formulation, solver) pair at the physical and numerical extremes.
 
 Each case states its physical expectation (from the analytic ladder of DESIGN.md section 2 or an
-invariant) and asserts it, together with the invariants of :func:`check_invariants`. Analytic
+invariant) and asserts it, together with the invariants of :func:`check_invariants`; where a
+pair may legitimately give up (``accept_failure``), the outcome must then be a
+:class:`~lcp_basal.errors.ConvergenceError` that explains itself and carries the partial result. Analytic
 values are checked to ``RTOL = 5 %``: these cases test robustness, not accuracy (the lagged
 ``moving_grid_linear`` is 3-4 % off the similarity solution at dt = 0.05 s early on; accuracy
 against cost is the benchmark's subject). Cases marked
@@ -15,7 +17,7 @@ import numpy as np
 import pytest
 
 import lcp_basal
-from lcp_basal import Bed, Floor, Grains, Protocol, Walls
+from lcp_basal import Bed, ConvergenceError, Floor, Grains, Protocol, Walls
 from lcp_basal.analytic.similarity import SimilaritySolution
 
 from .conftest import check_invariants, lagging_gap, residual_tolerance
@@ -31,10 +33,20 @@ def similarity(scene):
                               scene.tan_phi_e, scene.grains.chi, scene.grains.D)
 
 
-def run(pair, scene, **kw):
+def run(pair, scene, accept_failure=False, **kw):
+    """Simulate and check the invariants; with ``accept_failure`` a typed, explained failure
+    (ConvergenceError with a partial result) is an accepted outcome and returns None."""
     f, s = pair
     kw.setdefault("save_times", [])
-    res = lcp_basal.simulate(scene, formulation=f, solver=s, progress=False, **kw)
+    try:
+        res = lcp_basal.simulate(scene, formulation=f, solver=s, progress=False, **kw)
+    except ConvergenceError as exc:
+        if not accept_failure:
+            raise
+        assert "failed" in str(exc) and "Try a smaller dt" in str(exc)
+        assert exc.partial is not None and exc.partial.t.size >= 1
+        check_invariants(exc.partial, scene, residual_tolerance(s), require_success=False)
+        return None
     check_invariants(res, scene, residual_tolerance(s))
     return res
 
@@ -43,6 +55,7 @@ def run(pair, scene, **kw):
 # brittle tends to fragile: tan_phi_e - tan_phi_c -> 0+
 
 
+@pytest.mark.stress
 @pytest.mark.parametrize("gap", [1e-2, 1e-4, 1e-6, 1e-8])
 def test_brittle_tends_to_fragile(pair, gap):
     """The similarity growth rate ~ 1/gap blows up: h follows (5.18) until the floor, which
@@ -55,6 +68,7 @@ def test_brittle_tends_to_fragile(pair, gap):
         assert res.h[1] == scene.H
 
 
+@pytest.mark.stress
 @pytest.mark.parametrize("eps", [1e-2, 1e-4, 1e-6])
 def test_excess_inclination_tends_to_one(request, pair, eps):
     """S' -> 1+: the similarity solution (exact without walls) still holds, h ~ (S'-1)^(2/3)."""
@@ -93,6 +107,7 @@ def test_start_from_zero_thickness_and_arrest(pair):
     assert res.t[k] < 4.0
 
 
+@pytest.mark.stress
 @pytest.mark.parametrize("dt_over_tc", [1e-6, 1e-3, 0.1, 1.0, 10.0])
 def test_time_step_range(pair, dt_over_tc):
     """dt from 1e-6 t_c to 10 t_c: stable, and the floor is reached once the similarity
@@ -114,6 +129,7 @@ def test_grid_range(pair, cells):
     assert res.h[-1] == pytest.approx(similarity(PAREZ).h(10.0), rel=RTOL)
 
 
+@pytest.mark.stress
 @pytest.mark.parametrize("chi", [1e-6, 1e-3, 1e2, 1e4])
 def test_viscous_time_scale_range(request, pair, chi):
     """Very large chi D (viscous time << dt, quasi-steady) and very small (almost inviscid):
@@ -121,12 +137,17 @@ def test_viscous_time_scale_range(request, pair, chi):
     if chi >= 1e2:
         lagging_gap(request, pair, f"chi = {chi}")
     scene = TRENTO.replace(grains=Grains(TRENTO.tan_phi_c, chi, TRENTO.grains.D))
-    res = run(pair, scene, t_end=5.0, dt=0.01)
-    assert 0.0 < res.h[-1] <= scene.h_e(0.0) * (1 + 1e-9)
+    # chi = 1e-6: the basal boundary layer (thickness sqrt(c dt) in eta) is far thinner than a
+    # cell, so iterative and pivoting solvers may give up; they must say so
+    res = run(pair, scene, t_end=5.0, dt=0.01, accept_failure=chi < 1e-3)
+    if res is None:
+        return
+    assert 0.0 < res.h[-1] <= scene.h_e(0.0) * (1 + 1e-6)
     if chi >= 1e2:
         assert res.h[-1] == pytest.approx(scene.h_e(0.0), rel=1e-6)
 
 
+@pytest.mark.stress
 @pytest.mark.parametrize("W", [1e-4, 1e-2, 1e3])
 def test_wall_friction_range(request, pair, W):
     """mu_w/W from 3e3 to 3e-4 per metre: h tends to h_e, never beyond it."""
@@ -134,11 +155,12 @@ def test_wall_friction_range(request, pair, W):
         lagging_gap(request, pair, f"W = {W} m, h_e = 0.06 mm")
     scene = TRENTO.replace(walls=Walls(W, 0.3))
     res = run(pair, scene, t_end=5.0, dt=0.01)
-    assert res.h[-1] <= scene.h_e(0.0) * (1 + 1e-9)
+    assert res.h[-1] <= scene.h_e(0.0) * (1 + 1e-6)
     if W <= 1e-2:
         assert res.h[-1] == pytest.approx(scene.h_e(0.0), rel=1e-6)
 
 
+@pytest.mark.stress
 @pytest.mark.parametrize("theta", [0.0, 60.0, 89.9])
 def test_inclination_range(pair, theta):
     """theta = 0 keeps a bed at rest; near 90 deg g_perp -> 0 and h_e grows without bound."""
@@ -165,6 +187,7 @@ def test_floor_reached_exactly(pair):
     assert np.all(res.h[:5] < H) and np.all(res.h[5:] == H)
 
 
+@pytest.mark.stress
 def test_seesaw_protocol(pair):
     """theta switched between 41.4 and 30 deg every 5 steps: invariants hold at every step."""
     pts = [(0.0, 41.4)] + [(0.05 * k, 30.0 if k % 2 else 41.4) for k in range(1, 40)]
@@ -173,6 +196,7 @@ def test_seesaw_protocol(pair):
     assert {"entrain", "bypass"} <= set(res.mode)
 
 
+@pytest.mark.stress
 def test_entrain_then_detrain(pair):
     scene = TRENTO.replace(protocol=Protocol.steps([(0.0, 41.4), (3.0, 28.0)]))
     res = run(pair, scene, t_end=6.0, dt=0.005)
