@@ -712,17 +712,24 @@ class QP:
         y[act] = res.x
         return y
 
+    #: Iterative-refinement steps of :meth:`polish`.
+    POLISH_REFINE = 5
+
     def polish(self, x, y) -> tuple[np.ndarray, np.ndarray]:
         """An active-set refinement of an approximate primal-dual pair ``(x, y)``.
 
         A row counts as active at a bound when its slack is smaller than its multiplier (the
         larger member of each complementary pair decides, as in OSQP's polishing); with that
         guess the equality-constrained KKT system
-        ``[[P, A_act'], [A_act, 0]] [x; y_act] = [-q; b_act]`` is solved (least squares up to
-        300 unknowns, so a singular ``P`` or redundant rows do no harm; a sparse LU above). The result is returned when its KKT
+        ``[[P, A_act'], [A_act, 0]] [x; y_act] = [-q; b_act]`` is solved by a sparse LU of its
+        regularisation ``K + delta diag(I, -I)`` (``delta = 1e-10 max|K|``) followed by
+        ``POLISH_REFINE`` steps of iterative refinement on ``K`` itself, as OSQP polishes; a
+        singular ``P`` or redundant active rows do no harm. The result is returned when its KKT
         residual (:meth:`residuals`) is not larger than that of ``(x, y)``, else ``(x, y)``.
         Interior-point answers (``x_i ~ 1e-10`` instead of 0) become exact.
         """
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import splu
         x = _vector(x, "x", self.n)
         y = _vector(y, "y", self.m)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
@@ -735,21 +742,20 @@ class QP:
         b = np.where(at_lo, self.l, self.u)[act]
         k = act.size
         rhs = np.concatenate([-self.q, b])
+        A = sp.csr_matrix(self.A)[act]
+        K = sp.bmat([[sp.csr_matrix(self.P), A.T], [A, sp.csr_matrix((k, k))]], format="csc")
+        scale = max(1.0, float(abs(K).max())) if K.nnz else 1.0
+        delta = 1e-10 * scale
+        reg = sp.diags(np.concatenate([np.full(self.n, delta), np.full(k, -delta)]))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            if self.n + k <= 300:
-                P, A = _dense(self.P), _dense(self.A)[act]
-                K = np.block([[P, A.T], [A, np.zeros((k, k))]])
-                sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
-            else:       # large: sparse LU of the KKT matrix (skipped when it is singular)
-                import scipy.sparse as sp
-                from scipy.sparse.linalg import spsolve
-                A = sp.csr_matrix(self.A)[act]
-                K = sp.bmat([[sp.csr_matrix(self.P), A.T], [A, None]], format="csc")
-                try:
-                    sol = spsolve(K, rhs)
-                except RuntimeError:
-                    return x, y
+            try:
+                lu = splu((K + reg).tocsc())
+            except RuntimeError:            # exactly singular even when regularised
+                return x, y
+            sol = lu.solve(rhs)
+            for _ in range(self.POLISH_REFINE):      # refine on the unregularised system
+                sol = sol + lu.solve(rhs - K @ sol)
         xp, yp = sol[:self.n], np.zeros(self.m)
         yp[act] = sol[self.n:]
         if not (np.all(np.isfinite(xp)) and np.all(np.isfinite(yp))):
