@@ -214,8 +214,18 @@ def _issparse(M) -> bool:
 
 
 def asymmetry(M) -> float:
-    """``max|M - M'| / max(1, max|M|)`` (0 for a symmetric matrix)."""
-    D = _dense(M)
+    """``max|M - M'| / max(1, max|M|)`` (0 for a symmetric matrix).
+
+    Sparse matrices stay sparse (linear in their non-zeros: a time step's QP is checked at the
+    cost of its size, not of its square).
+    """
+    if _issparse(M):
+        if M.nnz == 0:
+            return 0.0
+        diff = abs(M - M.T)
+        top = float(diff.max()) if diff.nnz else 0.0
+        return top / max(1.0, float(abs(M).max()))
+    D = np.asarray(M)
     if D.size == 0:
         return 0.0
     return float(np.max(np.abs(D - D.T)) / max(1.0, float(np.max(np.abs(D)))))
