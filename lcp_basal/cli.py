@@ -94,6 +94,15 @@ def _list() -> int:
     return 0
 
 
+def _figures(args) -> int:
+    from .figures import FIGURES, make
+    for name in FIGURES:
+        out = make(name, args.out, quick=args.quick)
+        print(f"{name}: {out.png}  (tables: {out.csv.name}, {out.md.name})")
+        print(out.table.to_markdown())
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of the ``lcp-basal`` command; returns the exit status."""
     args = _parser().parse_args(argv)
