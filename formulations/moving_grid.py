@@ -66,7 +66,8 @@ scenes and solvers. A fragile bed without floor has a free ``s = dh/dt`` instead
 single equation ``-ell gamma_b = 0``. Thinning is bounded: ``d <= (h^n - h_arrest)/dt`` (or
 ``s >= -(h^n - h_arrest)/dt``), and a step that ends on that bound, with the basal shear rate
 still negative, is an arrest: the layer stops within the step and is read back as ``h = 0``,
-``v = 0``, mode ``rest``. ``h_arrest`` is a millionth of a grain diameter.
+``v = 0``, mode ``rest``. ``h_arrest`` is a thousandth of the smallest length of the step
+(``D``, ``chi D``, ``h^n`` or, from rest, the first step's expected thickness).
 """
 
 from __future__ import annotations
@@ -351,13 +352,17 @@ class MovingGrid(Formulation):
         if state.h == 0.0 and not self._driven(scene, t_mid):
             return None
         v_n = state.u[:-1]
+        h_guess = self._thickness_guess(scene, state, t_mid, dt)
+        # a layer thinner than a thousandth of the smallest length of the step (D, the viscous
+        # length chi D, the old thickness or, from rest, the first step's) has stopped
+        h_arrest = 1e-3 * min(scene.grains.D, scene.grains.chi * scene.grains.D,
+                              h_guess if state.h == 0.0 else state.h)
         step = MovingGridStep(
             v_n, state.h, dt, tan_theta=scene.tan_theta(t_mid), g_perp=scene.g_perp(t_mid),
             tan_phi_c=scene.tan_phi_c, tan_phi_e=scene.tan_phi_e, chi=scene.grains.chi,
             D=scene.grains.D, wall=scene.wall_coefficient, H=scene.H,
-            h_scale=min(scene.grains.D, scene.H or math.inf),
-            h_arrest=1e-6 * scene.grains.D)
-        step.h_guess = self._thickness_guess(scene, state, t_mid, dt)
+            h_scale=min(scene.grains.D, scene.H or math.inf), h_arrest=h_arrest)
+        step.h_guess = h_guess
         return step
 
     @staticmethod
