@@ -9,12 +9,14 @@ no optional solver backend (casadi, osqp, cvxpy are imported only by the solvers
 """
 
 from . import physics
+from .api import solve, solve_lcp, solve_mcp, solve_mlcp, solve_qp
 from .errors import (ConvergenceError, LcpBasalError, PluginError, SceneError,
                      SolverUnavailable, UnsupportedProblem)
 from .result import Result
 from .scene import (Bed, Floor, Grains, InitialState, Protocol, RunSettings, Scene, Walls,
                     builtin_scene, builtin_scene_names, get_scene, load_scene, scene_from_dict)
 from .simulate import simulate
+from .siconos import read_siconos
 
 __version__ = "0.1.0"
 
@@ -23,4 +25,5 @@ __all__ = [
     "InitialState", "RunSettings", "load_scene", "scene_from_dict", "builtin_scene",
     "builtin_scene_names", "get_scene", "LcpBasalError", "SceneError", "UnsupportedProblem",
     "SolverUnavailable", "PluginError", "ConvergenceError", "__version__",
+    "solve", "solve_lcp", "solve_mlcp", "solve_mcp", "solve_qp", "read_siconos",
 ]
