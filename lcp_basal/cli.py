@@ -7,6 +7,7 @@
     lcp-basal scenes
     lcp-basal list
     lcp-basal figures [--out DIR] [--quick]
+    lcp-basal bench [--quick] [--out DIR]
 
 ``run`` without a scene runs the default scene, ``parez-brittle-start``. Errors a user can fix
 (a bad scene, an unknown plugin, an incompatible pair) exit with status 2 and the message, no
@@ -51,6 +52,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="output directory (default: ./lcp-basal-figures)")
     f.add_argument("--quick", action="store_true",
                    help="coarse steps and grids (seconds instead of a minute; for CI)")
+    b = sub.add_parser("bench", help="work-precision benchmark of every formulation x solver "
+                                     "pair: diagrams, cost ratios to a gtsv solve, performance "
+                                     "profiles, scaling (CSV, Markdown, PNG)")
+    b.add_argument("--quick", action="store_true",
+                   help="short cases, tight time budgets (about a minute; for CI)")
+    b.add_argument("--out", default="lcp-basal-bench",
+                   help="output directory (default: ./lcp-basal-bench)")
     return p
 
 
@@ -103,6 +111,17 @@ def _figures(args) -> int:
     return 0
 
 
+def _bench(args) -> int:
+    from .bench import run
+    summary = run(args.out, quick=args.quick, progress=print)
+    print(f"bench ({'quick' if args.quick else 'full'}) done in {summary['elapsed_s']:.0f} s; "
+          f"report: {args.out}/report.md")
+    for t in summary["targets"]:
+        print(f"  {'met   ' if t['met'] else 'missed'} {t['target']}: {t['pair']} "
+              f"{t['value']:.3g}")
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of the ``lcp-basal`` command; returns the exit status."""
     args = _parser().parse_args(argv)
@@ -113,6 +132,8 @@ def main(argv=None) -> int:
             return _scenes()
         if args.command == "figures":
             return _figures(args)
+        if args.command == "bench":
+            return _bench(args)
         return _list()
     except LcpBasalError as exc:
         print(f"lcp-basal: error: {exc}", file=sys.stderr)

@@ -1,0 +1,131 @@
+"""What is benchmarked: (formulation, solver, settings) triples and their accuracy levels.
+
+The pairs are every registered (formulation, solver) pair that :func:`lcp_basal.registry.
+working_pairs` finds working on a real step, plus the ``regularized`` baseline (which takes its
+own steps with ``solve_ivp``). Settings are named as in qpbenchmark:
+
+``default``
+    the solver's own defaults (what a user gets);
+``low``, ``mid``, ``high``
+    accuracy levels ``1e-3, 1e-6, 1e-9``: the level is the natural-map residual (relative velocity
+    units) a step must reach to count as a success, and each solver's tolerances are set to it
+    (:data:`LEVEL_OPTIONS`).
+
+The ``regularized`` baseline has no per-step residual; its accuracy knobs are the grid, the
+regularisation and the integrator tolerance, refined together along the sweep
+(:data:`REGULARIZED_PATH`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = ["Spec", "LEVELS", "LEVEL_OPTIONS", "REGULARIZED_PATH", "pairs", "level_spec",
+           "baseline_spec"]
+
+#: Accuracy levels (natural-map residual a step must reach, relative velocity units).
+LEVELS = {"low": 1e-3, "mid": 1e-6, "high": 1e-9}
+
+
+def _enumeration(tol):
+    return {"rtol": max(tol, 4e-15), "tol": tol}
+
+
+def _lemke(tol):
+    return {"tol": tol}
+
+
+def _casadi(tol):
+    return {"tol": tol}
+
+
+def _osqp(tol):
+    return {"eps_abs": tol, "eps_rel": tol, "tol": tol}
+
+
+def _cvxpy(tol):
+    return {"eps": tol, "tol": tol}
+
+
+#: Solver options that implement an accuracy level ``tol``.
+LEVEL_OPTIONS = {"enumeration": _enumeration, "lemke": _lemke, "casadi_newton": _casadi,
+                 "osqp": _osqp, "cvxpy": _cvxpy}
+
+#: The baseline's joint refinement (cells factor, epsilon, rtol = atol) along the sweep: the
+#: k-th point of a work-precision path uses the k-th entry.
+REGULARIZED_PATH = ((1e-3, 1e-4), (1e-4, 1e-5), (1e-5, 1e-6), (1e-6, 1e-7), (1e-7, 1e-8))
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One benchmarked configuration.
+
+    Attributes
+    ----------
+    formulation, solver : str
+        Registered names (``solver`` is ``"solve_ivp"`` for the baseline).
+    settings : str
+        ``default``, ``low``, ``mid``, ``high`` or a variant name (``cold``, ``no-reuse``,
+        ``warm-prev``) for the warm-start study.
+    level : float or None
+        The accuracy level a step must reach (``None``: the solver's own ``tol``).
+    solver_options, formulation_options : dict
+        Passed to :func:`lcp_basal.simulate`.
+    variant : str
+        ``""``, or how the formulation is wrapped: ``cold`` (no hints from the previous step),
+        ``warm-prev`` (the previous step's solution as the starting point).
+    """
+
+    formulation: str
+    solver: str
+    settings: str = "default"
+    level: float | None = None
+    solver_options: dict = field(default_factory=dict, hash=False, compare=False)
+    formulation_options: dict = field(default_factory=dict, hash=False, compare=False)
+    variant: str = ""
+
+    @property
+    def pair(self) -> str:
+        """``formulation/solver``."""
+        return f"{self.formulation}/{self.solver}"
+
+    @property
+    def label(self) -> str:
+        """``formulation/solver [settings]``."""
+        return f"{self.pair} [{self.settings}]"
+
+    @property
+    def baseline(self) -> bool:
+        """True for the ``regularized`` baseline."""
+        return self.formulation == "regularized"
+
+
+def pairs(probe: bool = True) -> tuple[list, list]:
+    """``(working, refused)``: the (formulation, solver) pairs that work and those whose
+    solver refuses the formulation's steps (with the reason), without the baseline."""
+    from lcp_basal import registry
+    working, refused = [], []
+    for f, s, verdict in registry.working_pairs(probe=probe):
+        if f == "regularized":
+            continue
+        (working if verdict == "ok" else refused).append((f, s) if verdict == "ok"
+                                                         else (f, s, verdict))
+    return working, refused
+
+
+def level_spec(formulation: str, solver: str, settings: str) -> Spec:
+    """The spec of a pair at an accuracy level (or ``default``)."""
+    if settings == "default":
+        return Spec(formulation, solver, "default")
+    tol = LEVELS[settings]
+    fopts = {}
+    if formulation == "fixed_grid":  # its front re-solves judge by their own bound too
+        fopts = {"accept_residual": tol, "max_residual": max(tol, 1e-4)}
+    return Spec(formulation, solver, settings, tol, LEVEL_OPTIONS[solver](tol), fopts)
+
+
+def baseline_spec(k: int) -> Spec:
+    """The ``regularized`` baseline at point ``k`` of its refinement path."""
+    eps, tol = REGULARIZED_PATH[min(k, len(REGULARIZED_PATH) - 1)]
+    return Spec("regularized", "solve_ivp", f"eps={eps:g}, rtol={tol:g}", None, {},
+                {"epsilon": eps, "rtol": tol, "atol": tol})

@@ -1,0 +1,97 @@
+"""The Markdown report of a benchmark run (``report.md``): every table with its definitions."""
+
+from __future__ import annotations
+
+import math
+
+from .tables import md_table
+
+__all__ = ["markdown"]
+
+
+def _rows(dicts, cols):
+    return [[d.get(c, "") for c in cols] for d in dicts]
+
+
+def markdown(s: dict) -> str:
+    """The report of a :func:`lcp_basal.bench.suite.run` summary."""
+    m = s["machine"]
+    keys = [k for k in ("similarity", "series", "stop", "trento", "columbia")
+            if any(k in r for r in s["costs"])]
+    out = [f"# lcp_basal benchmark ({'quick' if s['quick'] else 'full'} run)", "",
+           f"Date {m.get('date')}; {m.get('Model name', '?')}, {m.get('CPU(s)', m.get('cpus'))} "
+           f"CPUs ({m.get('Hypervisor vendor', 'no')} hypervisor), load average at the start "
+           f"{m.get('load average', '?')}; Python {m.get('python')}, numpy {m.get('numpy')}, "
+           f"scipy {m.get('scipy')}, casadi {m.get('casadi')}, osqp {m.get('osqp')}, "
+           f"cvxpy {m.get('cvxpy')}, clarabel {m.get('clarabel')}; lcp_basal at "
+           f"`{m.get('git', '?')}`. "
+           f"Elapsed {s.get('elapsed_s', math.nan):.0f} s.", "",
+           "All costs are multiples of the gtsv floor (one `scipy.linalg.lapack.dgtsv` solve of "
+           "the same N) measured in the same process; a step's cost is its wall time from "
+           "`pose` to `read` (formulation included), median over the steps of a run.", ""]
+    out += ["## Floors", "", md_table(
+        ["N", "floor at start [us]", "IQR [us]", "floor at end [us]", "drift"],
+        [[f["N"], f["start_us"], f["start_iqr_us"], f["end_us"], f["drift"]]
+         for f in s["floors"]]), ""]
+    out += ["## Targets (issue 6)", "", md_table(
+        ["target", "pair", "value", "met"],
+        [[t["target"], t["pair"], t["value"], "yes" if t["met"] else "no"]
+         for t in s["targets"]]), ""]
+    cols = ["pair"] + keys + ["all", "solve", "setup", "overhead", "iterations"]
+    out += ["## Cost per step at N = 200 (default settings)", "",
+            "Per case: median step cost / floor (median over repeats). `all`: median over the "
+            "cases; `solve`, `setup`: the solver's share (its `solve` includes the core's "
+            "residual check); `overhead`: the fraction of the step spent outside the solver "
+            "(posing, reading, the time loop); `iterations`: median per step (function "
+            "evaluations for enumeration, pivots for lemke, Newton steps, ADMM iterations).",
+            "", md_table(cols, _rows(s["costs"], cols)), ""]
+    cols = ["pair", "step", "pose", "solver core", "residual check", "read", "loop", "note"]
+    out += ["## Where a step's time goes (N = 200, columbia-decelerating)", "",
+            "Medians over the steps, multiples of the floor: `pose` (the formulation builds the "
+            "problem), `solver core` (the solver's `_solve`), `residual check` (the core "
+            "recomputing the natural-map residual from the problem data, in `Solver.solve`), "
+            "`read` (the formulation reads the state back; fixed_grid re-solves there when the "
+            "front passes a face), `loop` (the time loop's own bookkeeping, mean per step).", "",
+            md_table(cols, _rows(s.get("breakdown", []), cols)), ""]
+    cols = ["pair", "variant", "step/floor", "iterations (mean)", "cost vs default",
+            "iterations vs default"]
+    out += ["## Warm starts (N = 200)", "",
+            "`cold`: no hint from the previous step (enumeration brackets from its default "
+            "offset, casadi_newton starts from zero instead of the momentum solution at the "
+            "extrapolated thickness, OSQP with `warm_start=False`); `no-reuse`: OSQP sets up and "
+            "factorises a new workspace every step; `warm-prev`: the previous (e, d) as the "
+            "starting point of the two-variable QP (casadi_newton otherwise starts it from "
+            "zero). Medians over the cases.", "", md_table(cols, _rows(s["warm"], cols)), ""]
+    cols = ["level", "pair", "steps", "success_rate", "sgm_time", "sgm_time_rel",
+            "sgm_residual", "sgm_residual_rel"]
+    out += ["## Performance profiles (all steps of all cases)", "",
+            "Success: status solved and natural-map residual <= the level. Shifted geometric "
+            "means (shift 10) of the solver time per step in floor units and of the residual in "
+            "units of the level; failed or unreached steps count with the largest time of the "
+            "level and a residual of 1. `_rel`: divided by the best pair's.", "",
+            md_table(cols, _rows(s["profiles"], cols)), "", "![profiles](profiles.png)", ""]
+    cols = ["pair", "N=200", "N=1000", "N=10000", "N=100000", "largest N", "slope N>=1000",
+            "slope all N", "note"]
+    out += ["## Scaling", "", f"Cost / floor per step; the floor's own slope over N >= 1000 "
+            f"is {s['slopes'].get('floor', math.nan):.2f}.", "",
+            md_table(cols, _rows(s["scaling"], cols)), "", "![scaling](scaling.png)", ""]
+    wp = s["work_precision"]
+    cols = [c for c in (wp[0] if wp else {}) if c != "case"]
+    out += ["## Work precision", ""]
+    for k in keys:
+        ref = s["references"].get(k, {})
+        src = ", ".join(f"{q} = {v:.7g} ({ref['source'].get(q)}, +-{ref['uncertainty'][q]:.2g})"
+                        for q, v in ref.get("values", {}).items())
+        extra = ref.get("source", {}).get("t_a_approximation")
+        if extra:
+            src += f"; the stopping approximation (5.22) gives t_a = {extra:.6g} s"
+        out += [f"### {k}", "", f"Reference: {src}.", "",
+                md_table(cols, _rows([r for r in wp if r["case"] == k], cols)), "",
+                f"![{k}](wp_{k}.png)", ""]
+    if s["refused"]:
+        out += ["## Pairs refused", "", md_table(["pair", "reason"],
+                                                 [[r["pair"], r["reason"]] for r in s["refused"]]),
+                ""]
+    cols = ["pair", "case", "runs", "sweeps", "message"]
+    out += ["## Failures", "", md_table(cols, _rows(s["failures"], cols)), ""]
+    return "\n".join(out)

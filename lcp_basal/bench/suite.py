@@ -1,0 +1,201 @@
+"""The whole benchmark: ``lcp-basal bench [--quick] [--out DIR]`` calls :func:`run`.
+
+Order of work: the gtsv floors of every size used; the pairs that work (probed on a real step);
+the reference values; the accuracy-level runs (the performance profiles' steps), the repeated
+cost runs at ``N = 200``, the warm-start variants, the work-precision paths, the scaling runs,
+the breakdown of a step's time (:mod:`lcp_basal.bench.breakdown`); the floors once more (their
+drift over the run says how much the machine's load moved); then the files:
+
+=====================  ============================================================
+``runs.csv``           one row per run (every sweep), errors, costs, messages
+``steps.npz``          per-step arrays of every run (step and solver times, residuals)
+``floors.csv``         the gtsv floors, at the start and at the end
+``costs.csv``          cost per step at N = 200 (multiples of the floor)
+``warm.csv``           warm-start variants against the defaults
+``profiles.csv``       success rates and shifted geometric means per accuracy level
+``scaling.csv``        cost versus N and the fitted slopes
+``work_precision.csv`` best error, CPU time to reach 1e-2/1e-3/1e-4, ratio to the baseline
+``targets.csv``        the targets of issue 6, met or missed
+``breakdown.csv``      where a step's time goes (pose, solver, residual check, read, loop)
+``report.md``          all the tables, with the machine and the date
+``wp_<case>.png``      work-precision diagram per case
+``profiles.png``       Dolan--More performance profiles, ``scaling.png`` cost versus N
+=====================  ============================================================
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import logging
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import floor as floor_mod
+from . import plots, profiles, tables
+from .breakdown import breakdown
+from .cases import cases
+from .pairs import LEVELS, pairs
+from .references import references
+from .report import markdown
+from .scaling import QUICK_SIZES, SIZES, scaling
+from .sweep import Budget, cost_runs, levels, warm_variants, work_precision
+
+__all__ = ["run", "QUICK", "FULL"]
+
+log = logging.getLogger(__name__)
+
+#: Budgets [s] and repeats of the two modes.
+QUICK = {"run_budget": 1.0, "pair_budgets": {"level": 1.2, "cost": 0.6, "warm": 0.3,
+                                          "path": 1.0},
+         "repeats": 1, "scaling_budget": 1.0, "max_step": 0.1}
+FULL = {"run_budget": 90.0, "pair_budgets": {"level": 150.0, "cost": 90.0, "warm": 60.0,
+                                             "path": 150.0},
+        "repeats": 3, "scaling_budget": 60.0, "max_step": 2.0}
+TAUS = np.logspace(0, 3, 61)
+#: Pairs whose step time is split up in quick mode (all of them in a full run).
+QUICK_BREAKDOWN = (("moving_grid", "enumeration"), ("moving_grid_linear", "osqp"))
+
+
+def machine() -> dict:
+    """Machine, software and date, for the report."""
+    info = {"date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+            "python": platform.python_version(), "platform": platform.platform(),
+            "cpus": os.cpu_count()}
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
+        for line in out.splitlines():
+            k, _, v = line.partition(":")
+            if k.strip() in ("Model name", "CPU(s)", "Thread(s) per core", "L2 cache",
+                             "L3 cache", "Hypervisor vendor"):
+                info[k.strip()] = v.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    import importlib.metadata as md
+    for pkg in ("numpy", "scipy", "casadi", "osqp", "cvxpy", "clarabel"):
+        try:
+            info[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            pass
+    try:
+        root = Path(__file__).resolve().parents[2]
+        rev = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty"],
+                             capture_output=True, text=True, timeout=10).stdout.strip()
+        if rev:
+            info["git"] = rev
+    except (OSError, subprocess.SubprocessError):
+        pass
+    try:
+        info["load average"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        pass
+    return info
+
+
+def run(out="lcp-basal-bench", quick: bool = False, progress=None) -> dict:
+    """Run the benchmark and write its files into ``out``; returns the summary (tables)."""
+    t_start = time.perf_counter()
+    cfg = QUICK if quick else FULL
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    say = progress or (lambda msg: log.info(msg))
+    info = machine()
+    sizes = sorted(set((50, 100, 200, 400) + (QUICK_SIZES if quick else SIZES)))
+    floor_mod.clear()
+    floors0 = {N: floor_mod.measure_floor(N) for N in sizes}
+    floor_mod.remember(floors0.values())
+    say("floors: " + ", ".join(f"N={n}: {f.median * 1e6:.3g} us" for n, f in floors0.items()))
+    working, refused = pairs(probe=True)
+    say(f"{len(working)} working pairs; refused: {[(f, s) for f, s, _ in refused]}")
+    case_list = cases(quick)
+    refs = references(case_list, quick, cache=out / "references.json")
+    say("references ready")
+    budget = Budget(cfg["run_budget"], cfg["pair_budgets"])
+    recs = []
+    recs += levels(working, case_list, refs, budget, quick=quick, progress=progress)
+    recs += cost_runs(working, case_list, refs, budget, repeats=cfg["repeats"],
+                      progress=progress)
+    warm_cases = case_list[:1] if quick else case_list
+    recs += warm_variants(working, warm_cases, refs, budget, progress=progress)
+    recs += work_precision(working, case_list, refs, budget, quick=quick, progress=progress)
+    sc_recs, sc_notes = scaling(working, quick=quick, budget=cfg["scaling_budget"],
+                                max_step=cfg["max_step"], progress=progress)
+    bd_pairs = [p for p in working if not quick or p in QUICK_BREAKDOWN]
+    split = breakdown(bd_pairs, steps=5 if quick else 60, budget=cfg["run_budget"])
+    say("breakdown done")
+    floors1 = {N: floor_mod.measure_floor(N) for N in sizes}
+    keys = [c.key for c in case_list]
+    floor_s = {n: f.median for n, f in floors0.items()}
+    summary = {
+        "machine": info, "quick": quick, "budgets": cfg,
+        "refused": [{"pair": f"{f}/{s}", "reason": v[:300]} for f, s, v in refused],
+        "references": refs,
+        "floors": [{"N": n, "start_us": floors0[n].median * 1e6,
+                    "start_iqr_us": (floors0[n].q3 - floors0[n].q1) * 1e6,
+                    "end_us": floors1[n].median * 1e6,
+                    "drift": floors1[n].median / floors0[n].median - 1.0} for n in sizes],
+        "costs": tables.cost_table(recs, keys),
+        "warm": tables.warm_table(recs, keys),
+        "profiles": profiles.profile_table(recs, LEVELS),
+        "work_precision": tables.wp_table(recs, keys),
+        "failures": tables.failures(recs + sc_recs),
+        "breakdown": split,
+    }
+    sc_rows, slopes = tables.scaling_table(sc_recs, sc_notes, floor_s)
+    summary["scaling"] = sc_rows
+    summary["slopes"] = slopes
+    summary["targets"] = tables.targets(summary["costs"], summary["work_precision"])
+    # files
+    all_recs = recs + sc_recs
+    tables.write_csv(out / "runs.csv", [r.row() for r in all_recs])
+    _write_steps(out / "steps.npz", all_recs)
+    for name in ("floors", "costs", "warm", "profiles", "scaling", "work_precision",
+                 "targets", "breakdown"):
+        tables.write_csv(out / f"{name}.csv", summary[name])
+    figs = {}
+    for case in case_list:
+        figs[case.key] = plots.work_precision_figure(recs, case, refs[case.key],
+                                                     out / f"wp_{case.key}.png")
+    curves = {name: profiles.dolan_more(recs, name, TAUS) for name in LEVELS}
+    figs["profiles"] = plots.profiles_figure(curves, TAUS, out / "profiles.png")
+    figs["scaling"] = plots.scaling_figure(sc_recs, floor_s, slopes, out / "scaling.png")
+    summary["figures"] = {k: str(v) for k, v in figs.items()}
+    summary["elapsed_s"] = time.perf_counter() - t_start
+    (out / "report.md").write_text(markdown(summary), encoding="utf-8")
+    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=1),
+                                      encoding="utf-8")
+    return summary
+
+
+def _write_steps(path: Path, records) -> None:
+    arrays = {}
+    for i, r in enumerate(records):
+        if r.step_time is None:
+            continue
+        tag = f"{i:05d}:{r.case}:{r.pair}:{r.settings}:{r.sweep}:N{r.N}:dt{r.dt:g}"
+        arrays[f"{tag}:step_time"] = r.step_time
+        arrays[f"{tag}:solver_time"] = r.solver_time
+        arrays[f"{tag}:residual"] = r.residual
+        arrays[f"{tag}:posed"] = r.posed
+    np.savez_compressed(path, **arrays)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    if isinstance(x, set):
+        return sorted(x)
+    return x

@@ -1,0 +1,176 @@
+"""The benchmark (issue 6): its measuring machinery, the regularized baseline, and a smoke test
+of ``lcp-basal bench --quick``."""
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+import lcp_basal
+from lcp_basal.bench import floor as floor_mod
+from lcp_basal.bench.cases import CASES, event_times, similarity_of
+from lcp_basal.bench.profiles import shgeom
+from lcp_basal.bench.scaling import slope
+from lcp_basal.bench.tables import cost_at_error
+from lcp_basal_formulations.regularized import Integrator
+
+
+# --------------------------------------------------------------------------------------------
+# the floor and the ratios
+
+
+def test_floor_is_a_positive_median_between_its_quartiles():
+    f = floor_mod.measure_floor(200, repeats=21, batch=20)
+    assert f.N == 200 and f.repeats == 21 and f.batch == 20
+    assert 0.0 < f.q1 <= f.median <= f.q3
+    assert f.median < 1e-3  # one tridiagonal solve of 200 unknowns, not milliseconds
+
+
+def test_floor_is_cached_and_ratios_divide_by_it():
+    floor_mod.clear()
+    fake = floor_mod.Floor(N=123, median=2e-6, q1=1e-6, q3=3e-6, repeats=1, batch=1)
+    floor_mod.remember([fake])
+    assert floor_mod.floor(123) == 2e-6
+    np.testing.assert_allclose(floor_mod.ratio([2e-6, 1e-5], 123), [1.0, 5.0])
+    assert floor_mod.measured()[123] is fake
+    floor_mod.clear()
+    assert 123 not in floor_mod.measured()
+
+
+def test_floor_grows_with_N():
+    small = floor_mod.measure_floor(50, repeats=21, batch=50).median
+    large = floor_mod.measure_floor(50_000, repeats=5, batch=2).median
+    assert large > 20 * small
+
+
+def test_floor_refuses_a_size_below_two():
+    with pytest.raises(ValueError, match="N = 1 must be >= 2"):
+        floor_mod.measure_floor(1)
+
+
+def test_shifted_geometric_mean():
+    assert shgeom([0.0, 0.0]) == pytest.approx(0.0, abs=1e-12)
+    assert shgeom([10.0, 40.0]) == pytest.approx(math.sqrt(20 * 50) - 10)
+    assert shgeom([3.0], shift=1.0) == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="negative"):
+        shgeom([-1.0])
+
+
+def test_loglog_slope_and_cost_at_error():
+    N = np.array([1e3, 1e4, 1e5])
+    assert slope(N, 2e-9 * N) == pytest.approx(1.0)
+    assert slope(N, 1e-12 * N ** 1.5, 1e3) == pytest.approx(1.5)
+    assert math.isnan(slope(N[:2], N[:2]))
+    path = [(1.0, 1e-1), (4.0, 1e-2), (16.0, 1e-3)]
+    assert cost_at_error(path, 1e-2) == (pytest.approx(4.0), "interpolated")
+    cpu, how = cost_at_error(path, math.sqrt(1e-1 * 1e-2))  # half-way in log error
+    assert how == "interpolated" and cpu == pytest.approx(2.0)
+    assert cost_at_error(path, 1.0) == (1.0, "at most")
+    assert cost_at_error(path, 1e-6)[1] == "not reached"
+
+
+def test_event_times_of_a_stopping_run_are_inside_their_steps():
+    res = lcp_basal.simulate("parez-stop", t_end=7.0, dt=0.02, cells=50, save_times=[],
+                             progress=False)
+    ev = event_times(res)
+    k_d = int(np.flatnonzero(res.mode == "detrain")[0])
+    k_a = int(np.flatnonzero(res.mode == "rest")[0])
+    assert res.t[k_d - 1] <= ev["t_d"] <= res.t[k_d]
+    assert res.t[k_a - 1] <= ev["t_a"] <= res.t[k_a]
+    assert ev["t_d"] == pytest.approx(1.0968, rel=0.03)  # the series value, within a step
+    assert ev["t_a"] == pytest.approx(6.1617, rel=0.01)
+
+
+# --------------------------------------------------------------------------------------------
+# the regularized baseline
+
+
+def _regularized(scene, t_end, cells, epsilon, rtol, dt=0.5, **kw):
+    return lcp_basal.simulate(scene, "regularized", Integrator, t_end=t_end, dt=dt, cells=cells,
+                              save_times=[], progress=False,
+                              formulation_options=dict(epsilon=epsilon, rtol=rtol, atol=rtol),
+                              **kw)
+
+
+def test_regularized_matches_the_similarity_solution_to_a_tenth_of_a_percent():
+    """N = 100, epsilon = 1e-5 (g/D)^(1/2), rtol = 1e-6: h and u(0) at t = 10 s within 1e-3."""
+    scene = lcp_basal.builtin_scene("parez-brittle-start")
+    sim = similarity_of(scene)
+    res = _regularized(scene, 10.0, 100, 1e-5, 1e-6)
+    assert res.success and res.formulation == "regularized" and res.solver == "solve_ivp"
+    assert res.h[-1] == pytest.approx(sim.h(10.0), rel=1e-3)
+    assert res.surface_velocity[-1] == pytest.approx(sim.surface_velocity(10.0), rel=1e-3)
+    assert set(res.mode[1:]) == {"entrain"}
+    # no complementarity problem is ever posed: every step is taken by the formulation
+    assert np.all(res.iterations == 0) and np.all(res.solve_time == 0.0)
+
+
+def test_regularized_converges_as_the_regularisation_vanishes():
+    scene = lcp_basal.builtin_scene("parez-brittle-start")
+    sim = similarity_of(scene)
+    errs = [abs(_regularized(scene, 5.0, 100, eps, 1e-6).h[-1] / sim.h(5.0) - 1)
+            for eps in (1e-3, 1e-4, 1e-5)]
+    assert errs[0] > 5 * errs[1] > 25 * errs[2]
+
+
+def test_regularized_fragile_start_follows_the_series_solution():
+    from lcp_basal.bench.cases import series_of
+    scene = lcp_basal.builtin_scene("parez-fragile-start")
+    res = _regularized(scene, 5.0, 100, 1e-6, 1e-7)  # error dominated by epsilon: 5e-3 at 1e-5
+    assert np.all(res.h[1:] == scene.H) and set(res.mode[1:]) == {"floor"}
+    assert res.surface_velocity[-1] == pytest.approx(series_of(scene).surface_velocity(5.0),
+                                                     rel=2e-3)
+
+
+def test_regularized_bed_below_threshold_stays_exactly_at_rest():
+    base = lcp_basal.builtin_scene("trento-brittle-start")
+    scene = base.replace(protocol=lcp_basal.Protocol.constant(33.0))
+    res = _regularized(scene, 1.0, 50, 1e-4, 1e-5, dt=0.1)
+    assert np.all(res.h == 0.0) and np.all(res.mode == "rest")
+
+
+def test_regularized_settings_are_checked():
+    from lcp_basal_formulations.regularized import Regularized
+    with pytest.raises(ValueError, match="epsilon = 0"):
+        Regularized(epsilon=0)
+    with pytest.raises(ValueError, match="cells = 2 must be an integer >= 4"):
+        Regularized(cells=2)
+
+
+# --------------------------------------------------------------------------------------------
+# lcp-basal bench --quick
+
+
+def test_bench_quick_smoke(tmp_path, capsys):
+    from lcp_basal.cli import main
+    out = tmp_path / "bench"
+    assert main(["bench", "--quick", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "bench (quick) done" in printed and "fastest exact pair" in printed
+    for name in ("runs.csv", "steps.npz", "floors.csv", "costs.csv", "warm.csv", "profiles.csv",
+                 "scaling.csv", "work_precision.csv", "targets.csv", "breakdown.csv",
+                 "report.md", "summary.json", "profiles.png", "scaling.png"):
+        assert (out / name).stat().st_size > 0, name
+    for case in CASES:
+        assert (out / f"wp_{case.key}.png").stat().st_size > 5000
+    with (out / "runs.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    pairs = {f"{f}/{s}" for f, s, v in lcp_basal.registry.working_pairs() if v == "ok"}
+    assert pairs | {"regularized/solve_ivp"} <= {f"{r['formulation']}/{r['solver']}"
+                                                 for r in rows}
+    # the exact reference pair completes every case, with a finite error and cost ratio
+    ref = [r for r in rows if r["formulation"] == "moving_grid" and r["solver"] == "enumeration"
+           and r["sweep"] == "path"]
+    assert {r["case"] for r in ref} == {c.key for c in CASES}
+    assert all(r["ok"] == "True" and 0 < float(r["error"]) < 0.5 and float(r["cost_ratio"]) > 1
+               for r in ref)
+    with (out / "profiles.csv").open() as fh:
+        prof = list(csv.DictReader(fh))
+    assert {p["level"] for p in prof} == {"low", "mid", "high"}
+    assert all(0.0 <= float(p["success_rate"]) <= 100.0 for p in prof)
+    report = (out / "report.md").read_text()
+    for section in ("## Floors", "## Targets (issue 6)", "## Cost per step at N = 200",
+                    "## Warm starts", "## Performance profiles", "## Scaling",
+                    "## Work precision", "## Where a step's time goes"):
+        assert section in report
