@@ -104,7 +104,7 @@ def _with_constants(cp, qp: QP, eq, lo, hi, psd_rtol: float):
     import scipy.sparse as sp
     from ..errors import UnsupportedProblem
     from ..problems import lambda_min_sym
-    if qp.n <= 2000 and lambda_min_sym(qp.P) < -psd_rtol:
+    if qp.n <= 500 and lambda_min_sym(qp.P) < -psd_rtol:     # dense check: small P only
         raise UnsupportedProblem(
             f"solver 'cvxpy' needs a convex QP: P is indefinite; solvers for nonconvex "
             "complementarity problems: lemke, enumeration, casadi_newton")
