@@ -722,8 +722,10 @@ class QP:
         y[act] = res.x
         return y
 
-    #: Iterative-refinement steps of :meth:`polish`.
+    #: Iterative-refinement steps of :meth:`polish`, and its regularisations relative to
+    #: ``max|K|`` (a small one for ill-conditioned active sets, a larger one for singular ones).
     POLISH_REFINE = 5
+    POLISH_DELTAS = (1e-14, 1e-10)
 
     def polish(self, x, y) -> tuple[np.ndarray, np.ndarray]:
         """An active-set refinement of an approximate primal-dual pair ``(x, y)``.
@@ -732,10 +734,11 @@ class QP:
         larger member of each complementary pair decides, as in OSQP's polishing); with that
         guess the equality-constrained KKT system
         ``[[P, A_act'], [A_act, 0]] [x; y_act] = [-q; b_act]`` is solved by a sparse LU of its
-        regularisation ``K + delta diag(I, -I)`` (``delta = 1e-10 max|K|``) followed by
-        ``POLISH_REFINE`` steps of iterative refinement on ``K`` itself, as OSQP polishes; a
-        singular ``P`` or redundant active rows do no harm. The result is returned when its KKT
-        residual (:meth:`residuals`) is not larger than that of ``(x, y)``, else ``(x, y)``.
+        regularisation ``K + delta diag(I, -I)`` (``delta / max|K|`` in ``POLISH_DELTAS``)
+        followed by ``POLISH_REFINE`` steps of iterative refinement on ``K`` itself, as OSQP
+        polishes; a singular ``P`` or redundant active rows do no harm. The candidate with the
+        smallest KKT residual (:meth:`residuals`) is returned, ``(x, y)`` itself if none beats
+        it.
         Interior-point answers (``x_i ~ 1e-10`` instead of 0) become exact.
         """
         import scipy.sparse as sp
@@ -755,24 +758,27 @@ class QP:
         A = sp.csr_matrix(self.A)[act]
         K = sp.bmat([[sp.csr_matrix(self.P), A.T], [A, sp.csr_matrix((k, k))]], format="csc")
         scale = max(1.0, float(abs(K).max())) if K.nnz else 1.0
-        delta = 1e-10 * scale
-        reg = sp.diags(np.concatenate([np.full(self.n, delta), np.full(k, -delta)]))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                lu = splu((K + reg).tocsc())
-            except RuntimeError:            # exactly singular even when regularised
-                return x, y
-            sol = lu.solve(rhs)
-            for _ in range(self.POLISH_REFINE):      # refine on the unregularised system
-                sol = sol + lu.solve(rhs - K @ sol)
-        xp, yp = sol[:self.n], np.zeros(self.m)
-        yp[act] = sol[self.n:]
-        if not (np.all(np.isfinite(xp)) and np.all(np.isfinite(yp))):
-            return x, y
-        if self.residuals(xp, yp).natural <= self.residuals(x, y).natural:
-            return xp, yp
-        return x, y
+        best, best_res = (x, y), self.residuals(x, y).natural
+        for delta_rel in self.POLISH_DELTAS:
+            delta = delta_rel * scale
+            reg = sp.diags(np.concatenate([np.full(self.n, delta), np.full(k, -delta)]))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    lu = splu((K + reg).tocsc())
+                except RuntimeError:            # exactly singular even when regularised
+                    continue
+                sol = lu.solve(rhs)
+                for _ in range(self.POLISH_REFINE):  # refine on the unregularised system
+                    sol = sol + lu.solve(rhs - K @ sol)
+            xp, yp = sol[:self.n], np.zeros(self.m)
+            yp[act] = sol[self.n:]
+            if not (np.all(np.isfinite(xp)) and np.all(np.isfinite(yp))):
+                continue
+            res = self.residuals(xp, yp).natural
+            if res <= best_res:
+                best, best_res = (xp, yp), res
+        return best
 
     def as_lcp(self) -> LCP:
         """The LCP ``(P, q)`` -- only for a QP whose constraints are exactly ``x >= 0``."""
