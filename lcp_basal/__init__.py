@@ -12,11 +12,13 @@ from . import physics
 from .api import solve, solve_lcp, solve_mcp, solve_mlcp, solve_qp
 from .errors import (ConvergenceError, LcpBasalError, PluginError, SceneError,
                      SolverUnavailable, UnsupportedProblem)
+from .problems import LCP, MCP, MLCP, QP, LinearMCP, ParametricMCP
 from .result import Result
 from .scene import (Bed, Floor, Grains, InitialState, Protocol, RunSettings, Scene, Walls,
                     builtin_scene, builtin_scene_names, get_scene, load_scene, scene_from_dict)
 from .simulate import simulate
-from .siconos import read_siconos
+from .siconos import SiconosFormatError, read_siconos
+from .solvers import Solution, Status
 
 __version__ = "0.1.0"
 
@@ -26,4 +28,6 @@ __all__ = [
     "builtin_scene_names", "get_scene", "LcpBasalError", "SceneError", "UnsupportedProblem",
     "SolverUnavailable", "PluginError", "ConvergenceError", "__version__",
     "solve", "solve_lcp", "solve_mlcp", "solve_mcp", "solve_qp", "read_siconos",
+    "SiconosFormatError", "LCP", "MLCP", "MCP", "LinearMCP", "ParametricMCP", "QP", "Solution",
+    "Status",
 ]
