@@ -370,7 +370,10 @@ class MovingGrid(Formulation):
         """A starting thickness for iterative solvers [m]: the last rate extrapolated, or from
         rest the fragile jump min(h_c/2, H) / the brittle similarity thickness (5.18) at dt."""
         if state.h > 0.0:
-            return max(state.h + dt * (state.e - state.d), 0.5 * state.h)
+            # the last rate, extrapolated but by at most a quarter of h (the rate of a jump
+            # from rest says nothing about the next step)
+            change = dt * (state.e - state.d)
+            return state.h + max(min(change, 0.25 * state.h), -0.25 * state.h)
         tt, gp = scene.tan_theta(t), scene.g_perp(t)
         if scene.bed.fragile:
             return physics.fragile_jump(tt, scene.tan_phi_c, scene.W, scene.mu_w, scene.H)

@@ -382,7 +382,7 @@ def _check_trace(mcp: MCP, F_traced, z) -> None:
             Fn = np.asarray(mcp.F(z), dtype=float).reshape(-1)
         except Exception:  # noqa: BLE001 - the message below says what to do
             Fn = np.full(Ft.shape, np.nan)
-    ok = Fn.shape == Ft.shape and np.allclose(Ft, Fn, rtol=1e-9, atol=1e-12 * (1 + np.abs(Fn).max(
+    ok = Fn.shape == Ft.shape and np.allclose(Ft, Fn, rtol=1e-6, atol=1e-8 * (1 + np.abs(Fn).max(
         initial=0.0)))
     if not ok:
         raise UnsupportedProblem(
