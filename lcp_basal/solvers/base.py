@@ -15,7 +15,7 @@ from typing import ClassVar
 import numpy as np
 
 from ..errors import UnsupportedProblem
-from ..problems import Residuals
+from ..problems import Residuals, residuals_of
 
 __all__ = ["Status", "Solution", "Solver"]
 
@@ -89,7 +89,8 @@ class Solver:
                 f"{type(problem).__name__}; choose a solver that accepts it "
                 "(lcp-basal list shows the working pairs)")
         sol = self._solve(problem, warm_start)
-        return _with_residuals(sol, problem.residuals(sol.z))
+        # the core's residuals, from the problem data (a QP's with the dual in sol.info["y"])
+        return _with_residuals(sol, residuals_of(problem, sol.z, sol.info))
 
     def _solve(self, problem, warm_start) -> Solution:  # pragma: no cover - abstract
         raise NotImplementedError

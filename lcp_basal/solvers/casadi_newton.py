@@ -42,7 +42,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections import OrderedDict
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -181,13 +181,6 @@ class CasadiNewton(Solver):
                 raise ValueError(f"CasadiNewton.{k} = {getattr(self, k)!r} must be in (0, 1)")
         if not (self.rho > 0 and self.p > 1 and self.lm_factor > 0):
             raise ValueError("CasadiNewton needs rho > 0, p > 1 and lm_factor > 0")
-
-    def solve(self, problem, warm_start=None) -> Solution:
-        """Solve and attach the core's residuals (with the dual, for a QP)."""
-        if isinstance(problem, QP) and self.supports(problem):
-            sol = self._solve(problem, warm_start)
-            return replace(sol, residuals=residuals_of(problem, sol.z, sol.info))
-        return super().solve(problem, warm_start)
 
     # ---------------------------------------------------------------------------------------
     def _maps(self, mcp: MCP):

@@ -21,7 +21,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections import OrderedDict
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -197,13 +197,6 @@ class CVXPY(Solver):
         if self.max_iter is not None and not (isinstance(self.max_iter, int)
                                               and self.max_iter > 0):
             raise ValueError(f"CVXPY.max_iter = {self.max_iter!r} must be a positive integer")
-
-    def solve(self, problem, warm_start=None) -> Solution:
-        """Solve and attach the core's residuals (with the dual, for a QP)."""
-        if isinstance(problem, QP) and self.supports(problem):
-            sol = self._solve(problem, warm_start)
-            return replace(sol, residuals=residuals_of(problem, sol.z, sol.info))
-        return super().solve(problem, warm_start)
 
     def _solve(self, problem, warm_start) -> Solution:
         cp = _cvxpy()

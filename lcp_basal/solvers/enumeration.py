@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 import time
 import itertools
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import brentq
@@ -105,13 +105,6 @@ class Enumeration(Solver):
         for k in ("feas_tol", "singular_rcond"):
             if not 0 < getattr(self, k) < 1:
                 raise ValueError(f"Enumeration.{k} = {getattr(self, k)!r} must be in (0, 1)")
-
-    def solve(self, problem, warm_start=None) -> Solution:
-        """Solve and attach the core's residuals (with the dual, for a QP)."""
-        if isinstance(problem, QP) and self.supports(problem):
-            sol = self._solve(problem, warm_start)
-            return replace(sol, residuals=residuals_of(problem, sol.z, sol.info))
-        return super().solve(problem, warm_start)
 
     def _solve(self, p, warm_start) -> Solution:
         if not isinstance(p, ThicknessStep):

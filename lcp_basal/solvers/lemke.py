@@ -33,7 +33,7 @@ own active set (:meth:`lcp_basal.problems.QP.polish`), which matters for a QP wi
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -95,13 +95,6 @@ class Lemke(Solver):
             object.__setattr__(self, "covering", tuple(float(c) for c in self.covering))
             if not all(c > 0 for c in self.covering):
                 raise ValueError("Lemke.covering must be a vector of positive numbers")
-
-    def solve(self, problem, warm_start=None) -> Solution:
-        """Solve and attach the core's residuals (with the dual, for a QP)."""
-        if isinstance(problem, QP) and self.supports(problem):
-            sol = self._solve(problem, warm_start)
-            return replace(sol, residuals=residuals_of(problem, sol.z, sol.info))
-        return super().solve(problem, warm_start)
 
     def _solve(self, problem, warm_start) -> Solution:
         t0 = time.perf_counter()

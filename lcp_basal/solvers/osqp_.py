@@ -25,7 +25,7 @@ import os
 import sys
 import time
 from collections import OrderedDict
-from dataclasses import astuple, dataclass, replace
+from dataclasses import astuple, dataclass
 
 import numpy as np
 
@@ -180,13 +180,6 @@ class OSQP(Solver):
                     rho=self.rho, sigma=self.sigma, alpha=self.alpha,
                     adaptive_rho=self.adaptive_rho, scaling=self.scaling,
                     time_limit=self.time_limit if self.time_limit > 0 else 1e10)
-
-    def solve(self, problem, warm_start=None) -> Solution:
-        """Solve and attach the core's residuals (with the dual, for a QP)."""
-        if isinstance(problem, QP) and self.supports(problem):
-            sol = self._solve(problem, warm_start)
-            return replace(sol, residuals=residuals_of(problem, sol.z, sol.info))
-        return super().solve(problem, warm_start)
 
     def _solve(self, problem, warm_start) -> Solution:
         import scipy.sparse as sp
