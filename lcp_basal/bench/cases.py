@@ -86,9 +86,11 @@ class Case:
     @property
     def heading(self) -> str:
         """Plot title: the case and what is compared."""
+        if not self.times:
+            return self.title or self.key
         what = ", ".join(q.replace("surface_velocity", "u(0)") for q in self.quantities)
-        at = f" at t = {', '.join(f'{t:g}' for t in self.times)} s" if self.times else ""
-        return f"{self.title or self.key}: {what}{at}"
+        at = ", ".join(f"{t:g}" for t in self.times)
+        return f"{self.title or self.key}: {what} at t = {at} s"
 
     def get_scene(self):
         from lcp_basal.scene import builtin_scene

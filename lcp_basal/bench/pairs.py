@@ -28,7 +28,9 @@ LEVELS = {"low": 1e-3, "mid": 1e-6, "high": 1e-9}
 
 
 def _enumeration(tol):
-    return {"rtol": max(tol, 4e-15), "tol": tol}
+    # rtol is on the new thickness; the natural-map residual is a few times larger (measured:
+    # up to 7 rtol), hence the factor
+    return {"rtol": max(1e-2 * tol, 4e-15), "tol": tol}
 
 
 def _lemke(tol):
@@ -51,8 +53,8 @@ def _cvxpy(tol):
 LEVEL_OPTIONS = {"enumeration": _enumeration, "lemke": _lemke, "casadi_newton": _casadi,
                  "osqp": _osqp, "cvxpy": _cvxpy}
 
-#: The baseline's joint refinement (cells factor, epsilon, rtol = atol) along the sweep: the
-#: k-th point of a work-precision path uses the k-th entry.
+#: The baseline's joint refinement (epsilon, rtol = atol) along the sweep: the k-th point of a
+#: work-precision path (whose k-th grid it shares) uses the k-th entry.
 REGULARIZED_PATH = ((1e-3, 1e-4), (1e-4, 1e-5), (1e-5, 1e-6), (1e-6, 1e-7), (1e-7, 1e-8))
 
 

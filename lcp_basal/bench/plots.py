@@ -16,6 +16,18 @@ _SOLVER_COLORS = {"enumeration": "tab:blue", "lemke": "tab:orange", "casadi_newt
 _FORM_MARKERS = {"moving_grid": "o", "moving_grid_linear": "s", "fixed_grid": "D",
                  "regularized": "*"}
 _DPI = 100
+#: Pairs whose path points are labelled with N (every path has the same (N, dt) sequence).
+_ANNOTATED = ("moving_grid/enumeration", "regularized/solve_ivp")
+
+
+def _log_axes(ax):
+    from matplotlib.ticker import NullFormatter
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.yaxis.set_minor_formatter(NullFormatter())
+    ax.grid(True, which="major", alpha=0.4)
+    ax.grid(True, which="minor", alpha=0.1)
 
 
 def style(pair: str) -> dict:
@@ -53,9 +65,10 @@ def work_precision_figure(records, case, reference: dict, path: Path) -> Path:
         if good:
             ax1.plot([r.cpu_time for r in good], [_positive(r.error) for r in good], "-",
                      label=pair, **st)
-            for r in good[:1]:
-                ax1.annotate(f"N={r.N}", (r.cpu_time, _positive(r.error)), fontsize=6,
-                             color=st["color"], xytext=(3, 3), textcoords="offset points")
+            if pair in _ANNOTATED:
+                for r in good:
+                    ax1.annotate(f"N={r.N}", (r.cpu_time, _positive(r.error)), fontsize=6.5,
+                                 color=st["color"], xytext=(4, 3), textcoords="offset points")
         if any(not r.ok for r in line):
             failed.append(pair)
         lev = [r for r in recs if r.pair == pair and r.sweep == "level" and r.ok]
@@ -73,10 +86,7 @@ def work_precision_figure(records, case, reference: dict, path: Path) -> Path:
     rel_unc = max((u / abs(vals[k]) for k, u in reference.get("uncertainty", {}).items()
                    if vals.get(k)), default=0.0) if unc > 0 else 0.0
     for ax in (ax1, ax2):
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.grid(True, which="major", alpha=0.4)
-        ax.grid(True, which="minor", alpha=0.1)
+        _log_axes(ax)
         ax.set_xlabel("CPU time of the run [s]")
         if rel_unc > 0:
             ax.axhline(rel_unc, color="gray", ls="--", lw=1)
@@ -84,19 +94,20 @@ def work_precision_figure(records, case, reference: dict, path: Path) -> Path:
         ax1.text(0.01, rel_unc, " reference uncertainty", transform=ax1.get_yaxis_transform(),
                  fontsize=7, color="gray", va="bottom")
     ax1.set_ylabel("relative error [-]")
-    ax1.set_title("default settings, (N, dt) refined together", fontsize=9)
+    ax1.set_title("default settings, (N, dt) refined together:\n(50, 2 dt0), (100, dt0), "
+                  f"(200, dt0/2), ... with dt0 = {case.dt0:g} s", fontsize=9)
     N_lev = sorted({r.N for r in recs if r.sweep == "level"})
     dt_lev = sorted({r.dt for r in recs if r.sweep == "level"})
-    ax2.set_title(f"accuracy levels L/M/H = 1e-3/1e-6/1e-9 at N = "
+    ax2.set_title(f"accuracy levels L/M/H = 1e-3/1e-6/1e-9\nat N = "
                   f"{','.join(map(str, N_lev))}, dt = {','.join(f'{d:g}' for d in dt_lev)} s",
                   fontsize=9)
     fig.suptitle(case.heading, fontsize=11)
     handles, labels = ax1.get_legend_handles_labels()
-    if failed:
-        labels = [lab + (" (failed on a finer run)" if lab in failed else "")
-                  for lab in labels]
-    fig.legend(handles, labels, loc="center right", fontsize=7.5, frameon=False)
-    fig.tight_layout(rect=(0, 0, 0.80, 0.95))
+    labels = [lab + (" *" if lab in failed else "") for lab in labels]
+    fig.tight_layout(rect=(0, 0, 0.79, 0.95))
+    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(0.795, 0.5), fontsize=7.5,
+               frameon=False, title="* a finer run failed or was capped" if failed else None,
+               title_fontsize=7)
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)
     return Path(path)
@@ -124,10 +135,11 @@ def profiles_figure(curves: dict, taus, path: Path) -> Path:
         ax.set_title(f"{name} accuracy (residual <= {tol})", fontsize=9)
         ax.set_xlabel("tau: solver time / fastest solver time on the step [-]")
     axes[0][0].set_ylabel("fraction of steps solved within tau [-]")
-    fig.legend(list(handles.values()), list(handles), loc="center right", fontsize=7.5,
-               frameon=False, title="solid: moving_grid, dashed: moving_grid_linear, "
-                                    "dotted: fixed_grid", title_fontsize=6.5)
-    fig.tight_layout(rect=(0, 0, 0.78, 1))
+    fig.tight_layout(rect=(0, 0, 0.76, 1))
+    fig.legend(list(handles.values()), list(handles), loc="center left",
+               bbox_to_anchor=(0.765, 0.5), fontsize=7.5, frameon=False,
+               title="solid: moving_grid, dashed: moving_grid_linear,\ndotted: fixed_grid",
+               title_fontsize=7)
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)
     return Path(path)
@@ -155,17 +167,16 @@ def scaling_figure(records, floors: dict, slopes: dict, path: Path) -> Path:
              label=f"gtsv floor  (slope {slopes.get('floor', math.nan):.2f})")
     ax2.axhline(1.0, color="k", ls="--", lw=2)
     for ax in (ax1, ax2):
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.grid(True, which="major", alpha=0.4)
+        _log_axes(ax)
         ax.set_xlabel("cells N [-]")
     ax1.set_ylabel("wall time per step (median) [s]")
     ax2.set_ylabel("cost per step / gtsv floor of the same N [-]")
     ax1.set_title("per-step cost (columbia-decelerating)", fontsize=9)
     ax2.set_title("the same as multiples of one tridiagonal solve", fontsize=9)
-    fig.legend(*ax1.get_legend_handles_labels(), loc="center right", fontsize=7.5,
-               frameon=False, title="slopes fitted over N >= 1000", title_fontsize=7)
-    fig.tight_layout(rect=(0, 0, 0.78, 1))
+    fig.tight_layout(rect=(0, 0, 0.76, 1))
+    fig.legend(*ax1.get_legend_handles_labels(), loc="center left", bbox_to_anchor=(0.765, 0.5),
+               fontsize=7.5, frameon=False, title="slopes fitted over N >= 1000",
+               title_fontsize=7)
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)
     return Path(path)

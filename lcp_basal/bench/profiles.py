@@ -14,9 +14,9 @@ shifted geometric means (shift ``10``)
     of the gtsv floor of the same ``N``, and of the residual in units of ``tol``. As in
     qpbenchmark a step counts with its own values when the solver reported it solved ("found"),
     and otherwise -- failed, or never reached -- with the largest time seen at that level (its
-    time limit) and a residual of ``1`` (a 100 % velocity error). As in qpbenchmark the means are also given
-    divided by the best pair's (so the best is ``1.0``); the units above keep the shift
-    meaningful for times of microseconds and residuals of ``1e-12``.
+    time limit) and a residual of ``1`` (a 100 % velocity error). As in qpbenchmark the time
+    means are also given divided by the best pair's (so the best is ``1.0``); the units above
+    keep the shift meaningful for times of microseconds and residuals of ``1e-12``.
 Dolan--More profiles
     the fraction of steps a pair solves successfully within a factor ``tau`` of the fastest
     successful pair on the same step (same case, same step index: the runs share their time

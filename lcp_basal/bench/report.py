@@ -27,8 +27,9 @@ def markdown(s: dict) -> str:
            f"`{m.get('git', '?')}`. "
            f"Elapsed {s.get('elapsed_s', math.nan):.0f} s.", "",
            "All costs are multiples of the gtsv floor (one `scipy.linalg.lapack.dgtsv` solve of "
-           "the same N) measured in the same process; a step's cost is its wall time from "
-           "`pose` to `read` (formulation included), median over the steps of a run.", ""]
+           "the same N) measured in the same process just before each run; a step's cost is "
+           "its wall time from `pose` to `read` (formulation included), median over the steps "
+           "of a run.", ""]
     out += ["## Floors", "", md_table(
         ["N", "floor at start [us]", "IQR [us]", "floor at end [us]", "drift"],
         [[f["N"], f["start_us"], f["start_iqr_us"], f["end_us"], f["drift"]]
@@ -53,6 +54,16 @@ def markdown(s: dict) -> str:
             "`read` (the formulation reads the state back; fixed_grid re-solves there when the "
             "front passes a face), `loop` (the time loop's own bookkeeping, mean per step).", "",
             md_table(cols, _rows(s.get("breakdown", []), cols)), ""]
+    if s.get("lean_agreement"):
+        cols = list(s["lean_agreement"][0])
+        out += ["### The lean exact-solver prototype (`lcp_basal.bench.kernel`)", "",
+                "Same equations and answers as `enumeration` (differences below), fewer and "
+                "cheaper momentum solves per step; the rest of the step is unchanged.", "",
+                md_table(cols, _rows(s["lean_agreement"], cols)), "",
+                md_table(["pair", "step", "pose", "solver core", "residual check", "read",
+                          "loop"],
+                         _rows(s["lean_breakdown"], ["pair", "step", "pose", "solver core",
+                                                     "residual check", "read", "loop"])), ""]
     cols = ["pair", "variant", "step/floor", "iterations (mean)", "cost vs default",
             "iterations vs default"]
     out += ["## Warm starts (N = 200)", "",
@@ -63,12 +74,14 @@ def markdown(s: dict) -> str:
             "starting point of the two-variable QP (casadi_newton otherwise starts it from "
             "zero). Medians over the cases.", "", md_table(cols, _rows(s["warm"], cols)), ""]
     cols = ["level", "pair", "steps", "success_rate", "sgm_time", "sgm_time_rel",
-            "sgm_residual", "sgm_residual_rel"]
+            "sgm_residual"]
     out += ["## Performance profiles (all steps of all cases)", "",
             "Success: status solved and natural-map residual <= the level. Shifted geometric "
             "means (shift 10) of the solver time per step in floor units and of the residual in "
             "units of the level; failed or unreached steps count with the largest time of the "
-            "level and a residual of 1. `_rel`: divided by the best pair's.", "",
+            "level and a residual of 1. `sgm_time_rel`: divided by the best pair's (qpbenchmark's "
+            "slowdown factor); the residual mean is given in units of the level only (the best "
+            "pair's is ~1e-15 for the exact solvers, so ratios to it would say nothing).", "",
             md_table(cols, _rows(s["profiles"], cols)), "", "![profiles](profiles.png)", ""]
     cols = ["pair", "N=200", "N=1000", "N=10000", "N=100000", "largest N", "slope N>=1000",
             "slope all N", "note"]

@@ -30,7 +30,8 @@ class Record:
     """The measurements of one run (see the module docstring).
 
     ``cost_ratio`` is the median step wall time over the steps posed to a solver (all steps
-    for the baseline) divided by the gtsv floor of size ``N``, measured in the same process.
+    for the baseline) divided by the gtsv floor of size ``N``, measured in the same process
+    just before the run (``floor``, so that a drift of the machine's load between runs cancels).
     """
 
     case: str
@@ -106,8 +107,9 @@ def run(spec: Spec, case: Case, N: int, dt: float, reference: dict, *, budget: f
     (:func:`lcp_basal.bench.references.reference`), and measure it. ``budget`` [s] caps the
     wall time of the run."""
     from lcp_basal import simulate
-    from .floor import floor
-    fl = floor(N)
+    from .floor import measure_floor
+    # right before the run: the machine's load drifts
+    fl = measure_floor(N, repeats=15 if N < 10_000 else 31).median
     rec = Record(case.key, spec.formulation, spec.solver, spec.settings, N, dt, sweep,
                  level=spec.level, floor=fl, expected_steps=expected_steps(case, dt))
     deadline = None if budget is None else time.perf_counter() + budget
@@ -160,6 +162,9 @@ def run(spec: Spec, case: Case, N: int, dt: float, reference: dict, *, budget: f
             if reference["values"]:
                 rec.error, rec.error_parts = relative_error(got, reference["values"])
             rec.ok = math.isfinite(rec.error) or not reference["values"]
+            if not rec.ok:
+                rec.message = ("completed, but the compared values could not be read from "
+                               f"the run: {got}")
     else:
         rec.message = failure
     return rec

@@ -2,9 +2,10 @@
 
 Each pair (``default`` settings; the baseline at its second refinement point) runs a few steps
 of ``columbia-decelerating`` -- a steady flow lowered to a gentler slope, so that every step
-detrains and none is trivial -- at each ``N``, after a one-step warm-up at the same ``N`` that
-fills the caches a time loop fills on its first step (CasADi's traced functions, OSQP's
-workspace). The cost of a step is the median of its step wall times (formulation included).
+detrains and none is trivial -- at each ``N`` (20 steps up to ``N = 2000``, 10 above), after a
+one-step warm-up at the same ``N`` that fills the caches a time loop fills on its first step
+(CasADi's traced functions, OSQP's workspace). The cost of a step is the median of its step
+wall times (formulation included).
 A pair stops growing ``N`` at its first run that is capped or slower than ``max_step`` seconds
 per step; the table says where. The log-log slope of cost versus ``N`` is fitted over
 ``N >= 1000`` (where the fixed cost of a step no longer dominates) and over the whole range.
@@ -42,8 +43,6 @@ def scaling(pair_list, *, quick=False, steps=None, budget=60.0, max_step=2.0, pr
     ``{pair: note}`` of where each pair was capped."""
     from .runner import run
     sizes = QUICK_SIZES if quick else SIZES
-    steps = steps or (3 if quick else 10)
-    timed = Case("scaling", _SCENE, steps * _DT, _DT, (), ())
     warm = Case("scaling-warmup", _SCENE, _DT, _DT, (), ())
     no_ref = {"values": {}}
     specs = [level_spec(f, s, "default") for f, s in pair_list]
@@ -52,6 +51,8 @@ def scaling(pair_list, *, quick=False, steps=None, budget=60.0, max_step=2.0, pr
     out, notes = [], {}
     for spec in specs:
         for N in sizes:
+            n = steps or (3 if quick else 20 if N <= 2000 else 10)
+            timed = Case("scaling", _SCENE, n * _DT, _DT, (), ())
             w = run(spec, warm, N, _DT, no_ref, budget=budget, sweep="scaling-warmup")
             rec = w if not w.ok else run(spec, timed, N, _DT, no_ref, budget=budget,
                                          sweep="scaling")

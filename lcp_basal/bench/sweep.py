@@ -2,7 +2,8 @@
 
 Work-precision path
     Every pair at its ``default`` settings along ``(N, dt) = (50, 2 dt0), (100, dt0),
-    (200, dt0/2), (400, dt0/4)`` (quick: the first two points): each point costs about four
+    (200, dt0/2), (400, dt0/4), (800, dt0/8)`` (quick: the first two points): each point costs
+    about four
     times the previous one and, for a first-order scheme, halves the error. The ``regularized``
     baseline follows the same grid and output steps with its regularisation and integrator
     tolerance refined along :data:`lcp_basal.bench.pairs.REGULARIZED_PATH`. A path stops at its
@@ -37,7 +38,7 @@ __all__ = ["Budget", "PATH", "QUICK_PATH", "WARM_VARIANTS", "work_precision", "l
 log = logging.getLogger(__name__)
 
 #: (cells, dt / dt0) along a work-precision path.
-PATH = ((50, 2.0), (100, 1.0), (200, 0.5), (400, 0.25))
+PATH = ((50, 2.0), (100, 1.0), (200, 0.5), (400, 0.25), (800, 0.125))
 QUICK_PATH = ((50, 2.0), (100, 1.0))
 
 #: (formulation, solver, name, variant, solver options): how each solver takes warm starts.
