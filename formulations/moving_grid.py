@@ -86,6 +86,32 @@ from lcp_basal.problems import ParametricMCP, ThicknessStep
 __all__ = ["MovingGrid", "MovingGridStep"]
 
 
+@functools.lru_cache(maxsize=32)
+def _grid(N: int):
+    """Per-``N`` constants of a step: nodes ``eta_i = i/N`` (``i < N``), face weights
+    ``p_{i+1/2} = sqrt(eta_{i+1/2})``, the band matrix ``T`` (3 x 3N: rows are the coefficients
+    of ``k``, ``A`` and 1; columns the lower, diagonal and upper bands) and the source depths
+    ``eta_s`` (``eta`` with the surface half cell's ``deta/4``). Read-only arrays."""
+    de = 1.0 / N
+    eta = np.arange(N) * de
+    pw = np.sqrt((np.arange(N) + 0.5) * de)  # p_{i+1/2}, i = 0..N-1
+    pe = np.concatenate(([0.0], pw[:-1]))  # p_{i-1/2}, zero flux at the surface
+    E = eta / (2.0 * de)
+    T = np.zeros((3, 3, N))  # [coefficient of k, A, 1][lower, diag, upper][i]
+    T[0, 0], T[1, 0] = -pe, E  # lower = -k p_{i-1/2} + A eta_i/(2 deta)
+    T[0, 1], T[2, 1] = pe + pw, 1.0  # diag = 1 + k (p_{i-1/2} + p_{i+1/2})
+    T[0, 2], T[1, 2] = -pw, -E  # upper = -k p_{i+1/2} - A eta_i/(2 deta)
+    # surface half cell (divided by its width deta/2)
+    T[0, 1, 0], T[1, 1, 0] = 2.0 * pw[0], 0.25
+    T[0, 2, 0], T[1, 2, 0] = -2.0 * pw[0], -0.25
+    eta_s = eta.copy()
+    eta_s[0] = 0.25 * de
+    T = T.reshape(3, 3 * N)
+    for x in (eta, pw, T, eta_s):
+        x.flags.writeable = False
+    return eta, pw, T, eta_s
+
+
 class MovingGridStep(ParametricMCP, ThicknessStep):
     """One backward-Euler step of the moving-grid formulation (see the module docstring).
 
@@ -129,8 +155,7 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
         self.ell = max(self.h_n, h_scale)
         N = self.N
         self.deta = 1.0 / N
-        self.eta = np.arange(N) * self.deta
-        self.p_face = np.sqrt((np.arange(N) + 0.5) * self.deta)  # p_{i+1/2}, i = 0..N-1
+        self.eta, self.p_face, self._T, self._eta_s = _grid(N)
         self.G = g_perp * (tan_theta - tan_phi_c)
         self.free_rate = self.fragile and H is None
         # velocity scale of this step: the MCP is posed in z = (velocities, rates)/U and F/U,
@@ -182,23 +207,20 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
         return c, a
 
     def _system(self, h):
-        """Tridiagonal (lower, diag, upper) and right-hand side of the momentum rows at ``h``."""
+        """Tridiagonal (lower, diag, upper) and right-hand side of the momentum rows at ``h``.
+
+        The bands are linear in ``k = dt c(h)/deta^2``, ``A = dt a(h)`` and 1, so they come out
+        of one product ``(k, A, 1) @ T`` with the per-``N`` constant ``T`` of :func:`_grid`
+        (the same numbers as assembling them term by term, in one vector operation instead of
+        about twenty: a step evaluates this several times)."""
         N, dt, de = self.N, self.dt, self.deta
         c, a = self._coefficients(h)
-        k = dt * c / de ** 2
-        pw = self.p_face  # p_{i+1/2}
-        pe = np.concatenate(([0.0], pw[:-1]))  # p_{i-1/2}, zero flux at the surface
-        adv = dt * a * self.eta / (2.0 * de)
-        diag = 1.0 + k * (pe + pw)
-        lower = -k * pe + adv
-        upper = -k * pw - adv
-        # surface half cell (divided by its width deta/2)
-        diag[0] = 1.0 + 2.0 * k * pw[0] + dt * a / 4.0
-        upper[0] = -2.0 * k * pw[0] - dt * a / 4.0
-        vn = np.zeros(N) if self.from_rest else self.v_n
-        src = self._source(self.eta, h)
-        src[0] = self._source(0.25 * de, h)
-        rhs = vn + dt * src
+        bands = np.array((dt * c / (de * de), dt * a, 1.0)) @ self._T
+        lower, diag, upper = bands[:N], bands[N:2 * N], bands[2 * N:]
+        rhs = (np.zeros(N) if self.from_rest else self.v_n) + dt * self.G
+        if self.wall:
+            # source G - 2 (mu_w/W) g_perp h eta, with eta_0 -> deta/4 in the surface half cell
+            rhs = rhs - (2.0 * dt * self.wall * self.g_perp * h) * self._eta_s
         return lower, diag, upper, rhs
 
     def solve_momentum(self, h_new: float) -> np.ndarray:

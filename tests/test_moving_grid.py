@@ -330,3 +330,60 @@ def test_symbolic_residual_equals_numpy_residual(name):
             b = prob.F(z)
             assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(b)))
         state = form.read(scene, state, prob, sol, t)
+
+
+# --------------------------------------------------------------------------------------------
+# enumeration's predicted start (secant steps from h_guess) against its bracketing search
+
+RUNS = [("parez-brittle-start", 10.0, 0.05), ("parez-fragile-start", 5.0, 0.05),
+        ("parez-stop", 7.0, 0.01), ("trento-brittle-start", 4.0, 0.01),
+        ("columbia-decelerating", 2.0, 0.005), ("columbia-fragile-start", 2.0, 0.01)]
+
+
+@pytest.mark.parametrize("name,t_end,dt", RUNS)
+def test_predicted_start_gives_the_bracketing_answer(name, t_end, dt):
+    """Same equations, same root tolerance: the two searches agree to round-off, mode by mode,
+    and the predicted start needs fewer momentum solves where the layer entrains or detrains.
+    (Each step's roots agree to ~1e-14; over hundreds of steps, and near an arrest where the
+    thickness is sensitive to the old state, that grows to ~1e-12, hence 1e-10.)"""
+    from lcp_basal.solvers.enumeration import Enumeration
+    kw = dict(t_end=t_end, dt=dt, cells=100, save_times=[], progress=False)
+    a = lcp_basal.simulate(name, "moving_grid", Enumeration(predict=False), **kw)
+    b = lcp_basal.simulate(name, "moving_grid", Enumeration(), **kw)
+    assert a.success and b.success
+    assert np.array_equal(a.mode, b.mode)
+    np.testing.assert_allclose(b.h, a.h, rtol=1e-10, atol=0.0)
+    scale = np.max(np.abs(a.surface_velocity))
+    assert np.max(np.abs(b.surface_velocity - a.surface_velocity)) <= 1e-10 * scale
+    assert np.max(b.residual) < 1e-11
+    moving = np.isin(a.mode[1:], ["entrain", "detrain"])  # per step (mode[0] is t = 0)
+    moving[0] = False  # the first step (from rest) never has a prediction
+    if moving.sum() > 5:
+        assert b.iterations[moving].mean() < 0.8 * a.iterations[moving].mean()
+
+
+@pytest.mark.parametrize("offset", [-0.5, -1e-9, 1e-9, 0.3, 5.0])
+def test_a_wrong_prediction_falls_back_to_the_same_root(offset):
+    """A prediction on the wrong side of h_n, far off, or on top of h_n changes nothing but the
+    work: the step's answer is the bracketing search's."""
+    from lcp_basal.solvers.enumeration import Enumeration
+    for name in ("trento-brittle-start", "columbia-decelerating"):
+        scene = lcp_basal.builtin_scene(name)
+        form = MovingGrid(cells=50)
+        state = form.initial_state(scene)
+        for _ in range(3):  # get off the start from rest
+            prob = form.pose(scene, state, state.t + 0.01, 0.01)
+            state = form.read(scene, state, prob, Enumeration().solve(prob), state.t + 0.01)
+        prob = form.pose(scene, state, state.t + 0.01, 0.01)
+        ref = Enumeration(predict=False).solve(prob)
+        prob.h_guess = state.h * (1.0 + offset)
+        got = Enumeration().solve(prob)
+        assert got.status.ok and got.info["mode"] == ref.info["mode"]
+        assert got.info["h"] == pytest.approx(ref.info["h"], rel=1e-13)
+        np.testing.assert_allclose(got.z, ref.z, rtol=0, atol=1e-12 * np.max(np.abs(ref.z)))
+
+
+def test_enumeration_max_secant_validation():
+    from lcp_basal.solvers.enumeration import Enumeration
+    with pytest.raises(ValueError, match=r"max_secant = -1 must be an integer >= 0"):
+        Enumeration(max_secant=-1)

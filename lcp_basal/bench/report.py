@@ -54,16 +54,16 @@ def markdown(s: dict) -> str:
             "`read` (the formulation reads the state back; fixed_grid re-solves there when the "
             "front passes a face), `loop` (the time loop's own bookkeeping, mean per step).", "",
             md_table(cols, _rows(s.get("breakdown", []), cols)), ""]
-    if s.get("lean_agreement"):
-        cols = list(s["lean_agreement"][0])
-        out += ["### The lean exact-solver prototype (`lcp_basal.bench.kernel`)", "",
-                "Same equations and answers as `enumeration` (differences below), fewer and "
-                "cheaper momentum solves per step; the rest of the step is unchanged.", "",
-                md_table(cols, _rows(s["lean_agreement"], cols)), "",
-                md_table(["pair", "step", "pose", "solver core", "residual check", "read",
-                          "loop"],
-                         _rows(s["lean_breakdown"], ["pair", "step", "pose", "solver core",
-                                                     "residual check", "read", "loop"])), ""]
+    if s.get("prediction_agreement"):
+        cols = list(s["prediction_agreement"][0])
+        bcols = ["pair", "step", "pose", "solver core", "residual check", "read", "loop"]
+        out += ["### The predicted start of `enumeration` (`lcp_basal.bench.prediction`)", "",
+                "`enumeration` starts an entraining or detraining step's root from the "
+                "predicted thickness by secant steps (`predict=True`, the default); "
+                "`enumeration (bracketing)` is the same solver with `predict=False`. Same "
+                "equations and root tolerance, so the differences below are round-off.", "",
+                md_table(cols, _rows(s["prediction_agreement"], cols)), "",
+                md_table(bcols, _rows(s["prediction_breakdown"], bcols)), ""]
     cols = ["pair", "variant", "step/floor", "iterations (mean)", "cost vs default",
             "iterations vs default"]
     out += ["## Warm starts (N = 200)", "",

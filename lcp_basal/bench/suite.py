@@ -3,8 +3,8 @@
 Order of work: the gtsv floors of every size used; the pairs that work (probed on a real step);
 the reference values; the accuracy-level runs (the performance profiles' steps), the repeated
 cost runs at ``N = 200``, the warm-start variants, the work-precision paths, the scaling runs,
-the breakdown of a step's time (:mod:`lcp_basal.bench.breakdown`) and the lean-solver study
-(:mod:`lcp_basal.bench.kernel`); the floors once more (their
+the breakdown of a step's time (:mod:`lcp_basal.bench.breakdown`) and the study of
+``enumeration``'s predicted start (:mod:`lcp_basal.bench.prediction`); the floors once more (their
 drift over the run says how much the machine's load moved); then the files:
 
 =====================  ============================================================
@@ -18,8 +18,8 @@ drift over the run says how much the machine's load moved); then the files:
 ``work_precision.csv`` best error, CPU time to reach 1e-2/1e-3/1e-4, ratio to the baseline
 ``targets.csv``        the targets of issue 6, met or missed
 ``breakdown.csv``      where a step's time goes (pose, solver, residual check, read, loop)
-``lean_*.csv``         the lean exact-solver prototype against enumeration
-                       (:mod:`lcp_basal.bench.kernel`): agreement and breakdown
+``prediction_*.csv``   ``enumeration`` with and without its predicted start
+                       (:mod:`lcp_basal.bench.prediction`): agreement and breakdown
 ``report.md``          all the tables, with the machine and the date
 ``wp_<case>.png``      work-precision diagram per case
 ``profiles.png``       Dolan--More performance profiles, ``scaling.png`` cost versus N
@@ -43,7 +43,7 @@ from . import floor as floor_mod
 from . import plots, profiles, tables
 from .breakdown import breakdown
 from .cases import cases
-from .kernel import study
+from .prediction import study
 from .pairs import LEVELS, pairs
 from .references import references
 from .report import markdown
@@ -131,7 +131,7 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None) -> dict:
                                 max_step=cfg["max_step"], progress=progress)
     bd_pairs = [p for p in working if not quick or p in QUICK_BREAKDOWN]
     split = breakdown(bd_pairs, steps=5 if quick else 60, budget=cfg["run_budget"])
-    lean = study(case_list[:1] if quick else case_list, steps=5 if quick else 60)
+    pred = study(case_list[:1] if quick else case_list, steps=5 if quick else 60)
     say("breakdown done")
     floors1 = {N: floor_mod.measure_floor(N) for N in sizes}
     keys = [c.key for c in case_list]
@@ -150,8 +150,8 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None) -> dict:
         "work_precision": tables.wp_table(recs, keys),
         "failures": tables.failures(recs + sc_recs),
         "breakdown": split,
-        "lean_agreement": lean["agreement"],
-        "lean_breakdown": lean["breakdown"],
+        "prediction_agreement": pred["agreement"],
+        "prediction_breakdown": pred["breakdown"],
     }
     sc_rows, slopes = tables.scaling_table(sc_recs, sc_notes, floor_s)
     summary["scaling"] = sc_rows
@@ -162,7 +162,8 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None) -> dict:
     tables.write_csv(out / "runs.csv", [r.row() for r in all_recs])
     _write_steps(out / "steps.npz", all_recs)
     for name in ("floors", "costs", "warm", "profiles", "scaling", "work_precision",
-                 "targets", "breakdown", "lean_agreement", "lean_breakdown"):
+                 "targets", "breakdown", "prediction_agreement",
+                 "prediction_breakdown"):
         tables.write_csv(out / f"{name}.csv", summary[name])
     figs = {}
     for case in case_list:

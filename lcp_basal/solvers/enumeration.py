@@ -20,6 +20,13 @@ geometrically growing offsets and polished by :func:`scipy.optimize.brentq`. Eac
 ``g`` is one tridiagonal solve. Scanning outwards from ``h_n`` selects the root nearest to the
 old thickness, which is the physical branch when several exist.
 
+When the step carries a predicted thickness (``h_guess``: the last rate extrapolated, set by the
+formulation) the root is first sought by secant steps from ``(h_n, r(h_n))`` and the prediction
+(``predict=True``, the default): in a smooth run they converge in two or three evaluations
+instead of the bracketing's six or so. Their answer is accepted only when it is bracketed by a
+sign change from ``h_n`` and ``r`` falls through it; otherwise the bracketing search decides, as
+it does every step without a prediction.
+
 It is exact up to the root-finding tolerance, hence the reference against which the other
 solvers are checked.
 
@@ -80,6 +87,13 @@ class Enumeration(Solver):
     singular_rcond : float
         Reciprocal condition number below which a basis system counts as singular (decided by
         a linear feasibility problem instead of a solve).
+    predict : bool
+        Start the root of an entraining or detraining step from the problem's predicted
+        thickness ``h_guess`` (the last rate extrapolated) by secant steps, with the bracketing
+        search as the fallback. The mode is decided as without it (from ``g(h_n)``); the root
+        is the same to ``rtol``; a step takes about half the evaluations.
+    max_secant : int
+        Secant steps before falling back to the bracketing search.
     """
 
     name = "enumeration"
@@ -92,6 +106,8 @@ class Enumeration(Solver):
     max_bases: int = 4096
     feas_tol: float = 1e-10
     singular_rcond: float = 1e-12
+    predict: bool = True
+    max_secant: int = 12
 
     def __post_init__(self):
         for k in ("rtol", "first_offset"):
@@ -99,6 +115,9 @@ class Enumeration(Solver):
                 raise ValueError(f"Enumeration.{k} = {getattr(self, k)!r} must be > 0")
         if not self.growth > 1:
             raise ValueError(f"Enumeration.growth = {self.growth!r} must be > 1")
+        if not (isinstance(self.max_secant, int) and self.max_secant >= 0):
+            raise ValueError(f"Enumeration.max_secant = {self.max_secant!r} must be an integer "
+                             ">= 0")
         if not (isinstance(self.max_bases, int) and self.max_bases > 0):
             raise ValueError(f"Enumeration.max_bases = {self.max_bases!r} must be a positive "
                              "integer")
@@ -157,6 +176,12 @@ class Enumeration(Solver):
         if direction == "entrain":
             def r(h):
                 return g(h) - p.gamma_max(h)
+            if hn > 0.0 and self.predict:
+                h = self._secant(r, hn, gb - gm, getattr(p, "h_guess", None), hn, H)
+                if h is not None:
+                    if p.H is not None and H - h <= 1e-12 * H:
+                        return finish(H, "floor")
+                    return finish(h, "entrain")
             if hn > 0.0:
                 lo, off = hn, rel0 * hn
             else:
@@ -188,6 +213,10 @@ class Enumeration(Solver):
             return finish(h, "entrain")
 
         # detrain: g(hn) < 0; thinning lifts the base into the flow and raises g
+        if self.predict:
+            h = self._secant(g, hn, gb, getattr(p, "h_guess", None), p.h_arrest, hn)
+            if h is not None:
+                return finish(h, "detrain")
         hi, off = hn, rel0 * hn
         lo = hn
         for _ in range(self.max_probes):
@@ -200,6 +229,46 @@ class Enumeration(Solver):
             hi, off = lo, min(off * self.growth, 0.5 * lo)
         # no root above the arrest thickness: the layer stops within this step
         return finish(0.0, "rest")
+
+    def _secant(self, r, hn: float, r_hn: float, guess, lo: float, hi: float):
+        """The root of ``r`` by secant steps from ``(hn, r(hn))`` and the predicted thickness
+        ``guess``, or ``None`` (then the bracketing search runs, reusing the evaluations).
+
+        Accepted only when the iterates stay strictly inside ``(lo, hi)`` (the side of ``h_n``
+        that the mode allows), converge to ``rtol`` within ``max_secant`` steps, the root is
+        bracketed by ``h_n`` and an evaluated point of the other sign (so it lies on the side
+        of the mode, at a sign change from ``r(h_n)``), and ``r`` falls through it (the
+        physical branch: for entrainment a thicker layer shears less at its base, for
+        detrainment a thinner one more). Anything else falls back to the bracketing search,
+        which decides every case the secant steps do not.
+        """
+        if guess is None or not (lo < guess < hi) or not math.isfinite(guess) \
+                or not (r_hn != 0.0 and math.isfinite(r_hn)):
+            return None
+        x0, f0 = hn, r_hn
+        x1 = float(guess)
+        f1 = r(x1)
+        far = x1 if f1 * r_hn < 0.0 else None  # nearest evaluated point past the sign change
+        for _ in range(self.max_secant):
+            if f1 == 0.0:  # an exact root (x1 is inside (lo, hi), on the side of the mode)
+                return x1
+            if f1 == f0 or not math.isfinite(f1):
+                return None
+            x2 = x1 - f1 * (x1 - x0) / (f1 - f0)
+            if not (lo < x2 < hi):
+                return None
+            slope = (f1 - f0) / (x1 - x0)
+            if abs(x2 - x1) <= 4.0 * self.rtol * abs(x2):
+                # converged: r must fall through the root, which a sign change must bracket
+                # x1 is within |x2 - x1| of the root and already evaluated: finish reuses it
+                if slope >= 0.0 or far is None or abs(far - hn) < abs(x1 - hn):
+                    return None
+                return x1
+            x0, f0, x1 = x1, f1, x2
+            f1 = r(x1)
+            if f1 * r_hn < 0.0 and (far is None or abs(x1 - hn) < abs(far - hn)):
+                far = x1
+        return None
 
     # ---------------------------------------------------------------------------------------
     # complementary bases of a linear box MCP
