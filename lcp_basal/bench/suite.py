@@ -58,9 +58,9 @@ log = logging.getLogger(__name__)
 QUICK = {"run_budget": 1.0, "pair_budgets": {"level": 1.2, "cost": 0.6, "warm": 0.3,
                                           "path": 1.0},
          "repeats": 1, "scaling_budget": 1.0, "max_step": 0.1}
-FULL = {"run_budget": 90.0, "pair_budgets": {"level": 150.0, "cost": 90.0, "warm": 60.0,
-                                             "path": 150.0},
-        "repeats": 3, "scaling_budget": 60.0, "max_step": 2.0}
+FULL = {"run_budget": 60.0, "pair_budgets": {"level": 90.0, "cost": 60.0, "warm": 40.0,
+                                             "path": 120.0},
+        "repeats": 3, "scaling_budget": 30.0, "max_step": 2.0}
 TAUS = np.logspace(0, 3, 61)
 #: Pairs whose step time is split up in quick mode (all of them in a full run).
 QUICK_BREAKDOWN = (("moving_grid", "enumeration"), ("moving_grid_linear", "osqp"))
