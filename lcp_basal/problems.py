@@ -204,6 +204,10 @@ def _vector(v, name: str, n: int, fill: float | None = None) -> np.ndarray:
     return v
 
 
+#: Problems with at most this many variables plus rows are assembled densely (KKT systems).
+_SMALL = 64
+
+
 def _dense(M) -> np.ndarray:
     return M.toarray() if hasattr(M, "toarray") else np.asarray(M)
 
@@ -357,14 +361,21 @@ class LinearMCP(MCP):
                 cols.append(i), signs.append(1.0)
                 cols.append(i), signs.append(-1.0)
         p, nb = len(cols), len(boxed)
-        T = sp.csr_matrix((signs, (cols, np.arange(p))), shape=(n, p))
-        Cr = sp.csr_matrix((np.ones(nb), (boxed, np.arange(nb))), shape=(p, nb))
-        TMT = T.T @ sp.csr_matrix(self.M) @ T
-        Mred = sp.bmat([[TMT, Cr], [-Cr.T, None]], format="csr") if nb else TMT.tocsr()
+        if n <= _SMALL or not _issparse(self.M):
+            # dense (scipy.sparse's assembly would cost more than a small problem's solve)
+            T = np.zeros((n, p))
+            T[cols, np.arange(p)] = signs
+            Mred = np.zeros((p + nb, p + nb))
+            Mred[:p, :p] = T.T @ _dense(self.M) @ T
+            Mred[boxed, p + np.arange(nb)] = 1.0
+            Mred[p + np.arange(nb), boxed] = -1.0
+        else:
+            T = sp.csr_matrix((signs, (cols, np.arange(p))), shape=(n, p))
+            Cr = sp.csr_matrix((np.ones(nb), (boxed, np.arange(nb))), shape=(p, nb))
+            TMT = T.T @ sp.csr_matrix(self.M) @ T
+            Mred = sp.bmat([[TMT, Cr], [-Cr.T, None]], format="csr") if nb else TMT.tocsr()
         bidx = np.asarray(cols, dtype=int)[boxed] if nb else np.zeros(0, dtype=int)
         qred = np.concatenate([T.T @ (self.M @ z0 + self.q), (self.ub - self.lb)[bidx]])
-        if not _issparse(self.M):
-            Mred = Mred.toarray()
 
         def lift(y):
             return z0 + T @ np.asarray(y, dtype=float)[:p]
@@ -651,6 +662,22 @@ class QP:
         both bounds infinite are dropped. Exact: for a convex QP, ``x`` is optimal iff it is the
         ``x`` part of a solution.
         """
+        if self._kkt is None and (self.n + self.m <= _SMALL or not (_issparse(self.P)
+                                                                    or _issparse(self.A))):
+            # small or dense: assembled densely (scipy.sparse's block assembly costs about a
+            # millisecond whatever the size, which would dominate a small problem's solve)
+            eq, lo, hi = self._rows()
+            P, A = _dense(self.P), _dense(self.A)
+            E, Alo, Ahi = A[eq], A[lo], A[hi]
+            ne, nl, nh = eq.size, lo.size, hi.size
+            nk = self.n + ne + nl + nh
+            K = np.zeros((nk, nk))
+            n, j, k = self.n, self.n + ne, self.n + ne + nl
+            K[:n, :n] = P
+            K[:n, n:j], K[:n, j:k], K[:n, k:] = E.T, -Alo.T, Ahi.T
+            K[n:j, :n], K[j:k, :n], K[k:, :n] = E, Alo, -Ahi
+            qk = np.concatenate([self.q, -self.l[eq], -self.l[lo], self.u[hi]])
+            self._kkt = MLCP(K, qk, n_free=self.n + ne)
         if self._kkt is None:
             import scipy.sparse as sp
             eq, lo, hi = self._rows()
@@ -662,8 +689,6 @@ class QP:
                          [Alo, None, sp.csr_matrix((nl, nl)), None],
                          [-Ahi, None, None, sp.csr_matrix((nh, nh))]], format="csr")
             qk = np.concatenate([self.q, -self.l[eq], -self.l[lo], self.u[hi]])
-            if not (_issparse(self.P) or _issparse(self.A)):
-                K = K.toarray()
             self._kkt = MLCP(K, qk, n_free=self.n + ne)
         return self._kkt
 
@@ -755,22 +780,36 @@ class QP:
         b = np.where(at_lo, self.l, self.u)[act]
         k = act.size
         rhs = np.concatenate([-self.q, b])
-        A = sp.csr_matrix(self.A)[act]
-        K = sp.bmat([[sp.csr_matrix(self.P), A.T], [A, sp.csr_matrix((k, k))]], format="csc")
-        scale = max(1.0, float(abs(K).max())) if K.nnz else 1.0
+        small = self.n + k <= _SMALL
+        if small:  # dense LU: scipy.sparse's overhead would dominate a small system
+            A = _dense(self.A)[act]
+            K = np.block([[_dense(self.P), A.T], [A, np.zeros((k, k))]])
+            scale = max(1.0, float(np.abs(K).max())) if K.size else 1.0
+        else:
+            A = sp.csr_matrix(self.A)[act]
+            K = sp.bmat([[sp.csr_matrix(self.P), A.T], [A, sp.csr_matrix((k, k))]],
+                        format="csc")
+            scale = max(1.0, float(abs(K).max())) if K.nnz else 1.0
         best, best_res = (x, y), self.residuals(x, y).natural
         for delta_rel in self.POLISH_DELTAS:
             delta = delta_rel * scale
-            reg = sp.diags(np.concatenate([np.full(self.n, delta), np.full(k, -delta)]))
+            dreg = np.concatenate([np.full(self.n, delta), np.full(k, -delta)])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 try:
-                    lu = splu((K + reg).tocsc())
-                except RuntimeError:            # exactly singular even when regularised
-                    continue
-                sol = lu.solve(rhs)
+                    if small:
+                        import scipy.linalg as sla
+                        fac = sla.lu_factor(K + np.diag(dreg), check_finite=False)
+                        if not np.all(np.isfinite(fac[0])) or np.any(np.diag(fac[0]) == 0.0):
+                            continue
+                        solve = (lambda r, fac=fac: sla.lu_solve(fac, r, check_finite=False))
+                    else:
+                        solve = splu((K + sp.diags(dreg)).tocsc()).solve
+                except (RuntimeError, ValueError, np.linalg.LinAlgError):
+                    continue  # exactly singular even when regularised
+                sol = solve(rhs)
                 for _ in range(self.POLISH_REFINE):  # refine on the unregularised system
-                    sol = sol + lu.solve(rhs - K @ sol)
+                    sol = sol + solve(rhs - K @ sol)
             xp, yp = sol[:self.n], np.zeros(self.m)
             yp[act] = sol[self.n:]
             if not (np.all(np.isfinite(xp)) and np.all(np.isfinite(yp))):

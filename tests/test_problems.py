@@ -161,3 +161,40 @@ def test_constructors_check_their_data():
         QP(np.eye(1), [0.0], [[1.0]], l=[1.0], u=[0.0])
     with pytest.raises(ValueError, match="A has 3 columns, expected n = 2"):
         QP(np.eye(2), [0.0, 0.0], np.ones((1, 3)))
+
+
+# --------------------------------------------------------------------------------------------
+# small problems are assembled densely: the same numbers as the sparse assembly
+
+def _random_qp(rng, n=5, m=4, sparse=True):
+    G = rng.standard_normal((n, n))
+    P = G @ G.T
+    P[:, 0] = P[0, :] = 0.0  # singular P
+    A = rng.standard_normal((m, n))
+    l = np.array([-1.0, -np.inf, 0.5, 0.2])[:m]
+    u = np.array([1.0, 2.0, np.inf, 0.2])[:m]
+    if sparse:
+        P, A = sp.csr_matrix(P), sp.csr_matrix(A)
+    return QP(P, rng.standard_normal(n), A, l, u)
+
+
+def test_small_kkt_polish_and_box_reduction_match_the_sparse_assembly(monkeypatch):
+    import lcp_basal.problems as problems
+    rng = np.random.default_rng(3)
+    qp = _random_qp(rng)
+    mcp = LinearMCP(sp.csr_matrix(qp.P + sp.identity(5)), rng.standard_normal(5),
+                    [0.0, -np.inf, -1.0, 2.0, -np.inf], [np.inf, 1.0, 1.0, 2.0, np.inf])
+    x, y = rng.standard_normal(5), rng.standard_normal(4)
+    dense = (qp.as_mlcp(), qp.polish(x, y), mcp.as_lcp())
+    monkeypatch.setattr(problems, "_SMALL", 0)
+    qp2 = _random_qp(np.random.default_rng(3))
+    sparse = (qp2.as_mlcp(), qp2.polish(x, y), mcp.as_lcp())
+    assert isinstance(dense[0].M, np.ndarray) and sp.issparse(sparse[0].M)
+    np.testing.assert_allclose(dense[0].M, sparse[0].M.toarray(), rtol=0, atol=0)
+    np.testing.assert_array_equal(dense[0].q, sparse[0].q)
+    for a, b in zip(dense[1], sparse[1]):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(dense[2].M, sparse[2].M.toarray(), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(dense[2].q, sparse[2].q, rtol=0, atol=1e-15)
+    s = rng.random(dense[2].q.size)
+    np.testing.assert_allclose(dense[2].lift(s), sparse[2].lift(s), rtol=0, atol=1e-15)
