@@ -199,8 +199,12 @@ def test_newton_differentiates_a_nonlinear_mcp_with_casadi():
     given = solve_mcp(lambda z: np.sin(z) + 2 * z - 1, -1.0, 1.0, x0=[0.0, 0.0],
                       jac=lambda z: np.diag(np.cos(z) + 2))
     assert given.status.ok and given.info["jacobian"] == "given"
-    with pytest.raises(UnsupportedProblem, match="could not trace F with CasADi"):
-        solve_mcp(lambda z: np.asarray(z, dtype=float) ** 2 - 1, 0.0, 2.0, x0=[1.0])
+    def bad(z):
+        return np.asarray(z, dtype=float) ** 2 - 1
+
+    for _ in range(2):  # the trace is checked until it passes: a second use is refused too
+        with pytest.raises(UnsupportedProblem, match="could not trace F with CasADi"):
+            solve_mcp(bad, 0.0, 2.0, x0=[1.0])
 
 
 def test_newton_builds_casadi_functions_once_per_structure_and_warm_starts():

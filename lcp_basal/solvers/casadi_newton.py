@@ -54,6 +54,7 @@ __all__ = ["CasadiNewton"]
 
 _KINK = 1.0 - 1.0 / np.sqrt(2.0)
 #: Traced CasADi functions, keyed by (structure, n, len(p)); least recently used dropped first.
+_CHECKED_TRACES: dict = {}
 _FUNCTIONS: OrderedDict = OrderedDict()
 _FUNCTIONS_MAX = 64
 
@@ -184,20 +185,23 @@ class CasadiNewton(Solver):
 
     # ---------------------------------------------------------------------------------------
     def _maps(self, mcp: MCP):
-        """``F(z)`` and ``F'(z)`` callables for the chosen Jacobian source."""
+        """``(F, F', source, unchecked)``: callables for the chosen Jacobian source, its name,
+        and the CasADi Function of a trace not yet checked against ``F`` (else ``None``)."""
         src = self.jacobian
         if src == "auto":
             src = ("affine" if isinstance(mcp, LinearMCP)
                    else "given" if mcp.jac is not None else "casadi")
         if src == "affine" or (src == "given" and isinstance(mcp, LinearMCP)):
-            return mcp.F, mcp.jac, "matrix"
+            return mcp.F, mcp.jac, "matrix", None
         if src == "given":
             if mcp.jac is None:
                 raise UnsupportedProblem("CasadiNewton(jacobian='given') needs an MCP with a jac=")
-            return mcp.F, mcp.jac, "given"
+            return mcp.F, mcp.jac, "given", None
         if src == "fd":
-            return mcp.F, lambda z: _fd_jacobian(mcp.F, z), "finite differences"
+            return mcp.F, lambda z: _fd_jacobian(mcp.F, z), "finite differences", None
         F_fun, FJ_fun, p = _traced(mcp)
+        # a trace is checked against F on its first use only (see _solve)
+        unchecked = None if id(F_fun) in _CHECKED_TRACES else F_fun
 
         def F(z):
             return np.asarray(F_fun(z, p)).reshape(-1)
@@ -208,7 +212,7 @@ class CasadiNewton(Solver):
                 return Jz.sparse()
             return Jz.full()
 
-        return F, J, "casadi AD"
+        return F, J, "casadi AD", unchecked
 
     def _start(self, problem, mcp, warm_start):
         z0 = None
@@ -259,14 +263,17 @@ class CasadiNewton(Solver):
         t0 = time.perf_counter()
         view = mcp_view(problem)
         mcp = view.problem
-        F, Jac, jac_source = self._maps(mcp)
+        F, Jac, jac_source, unchecked = self._maps(mcp)
         lb, ub = mcp.lb, mcp.ub
         lo, hi = np.isfinite(lb), np.isfinite(ub)
         fixed = lo & hi & (lb == ub)
         cls = (~lo & ~hi, lo & ~hi, ~lo & hi, lo & hi & ~fixed, fixed)
         z = self._start(problem, mcp, warm_start)
-        if jac_source == "casadi AD":
+        if unchecked is not None:
+            # once per traced function: losing the symbols is a property of the trace, not of
+            # the parameters (and every answer is checked on the problem's own F below)
             _check_trace(mcp, F, z)
+            _CHECKED_TRACES[id(unchecked)] = unchecked  # a strong reference: the id stays unique
         t1 = time.perf_counter()
         counts = {"newton": 0, "levenberg_marquardt": 0, "gradient": 0, "evaluations": 0}
 
@@ -388,7 +395,11 @@ def _check_trace(mcp: MCP, F_traced, z) -> None:
 def _combine(Da, Db, JF):
     import scipy.sparse as sp
     if sp.issparse(JF):
-        return (sp.diags(Da) + sp.diags(Db) @ JF).tocsr()
+        # diag(Da) + diag(Db) JF: scale the rows in place of a sparse product (a compressed
+        # matrix's row of each stored entry is known), then one sparse sum
+        J = JF.tocsc(copy=True)
+        J.data *= Db[J.indices]
+        return (J + sp.diags(Da, format="csc")).tocsc()
     JF = np.asarray(JF, dtype=float)
     return np.diag(Da) + Db[:, None] * JF
 
