@@ -39,7 +39,8 @@ import numpy as np
 from .errors import UnsupportedProblem
 
 __all__ = ["Residuals", "MCP", "ThicknessStep", "ParametricMCP", "LinearMCP", "LCP",
-           "MLCP", "QP", "ReducedLCP", "View", "mcp_view", "lcp_view", "qp_view"]
+           "MLCP", "QP", "ReducedLCP", "View", "mcp_view", "lcp_view", "qp_view",
+           "box_residuals"]
 
 
 @dataclass(frozen=True)
@@ -97,26 +98,29 @@ class MCP:
     def residuals(self, z) -> Residuals:
         """Residuals of ``z`` computed from the problem data (see :class:`Residuals`)."""
         z = np.asarray(z, dtype=float)
-        Fz = np.asarray(self.F(z), dtype=float)
-        if not (np.all(np.isfinite(z)) and np.all(np.isfinite(Fz))):
-            inf = float("inf")
-            return Residuals(inf, inf, inf, inf)
-        nat = z - np.clip(z - Fz, self.lb, self.ub)
-        feas = np.maximum(np.maximum(self.lb - z, z - self.ub), 0.0)
-        free = ~np.isfinite(self.lb) & ~np.isfinite(self.ub)
-        comp = 0.0
-        lo = np.isfinite(self.lb)
-        if lo.any():
-            comp = max(comp, float(np.max(np.abs((z[lo] - self.lb[lo]) * np.maximum(Fz[lo], 0)))))
-        hi = np.isfinite(self.ub)
-        if hi.any():
-            comp = max(comp, float(np.max(np.abs((self.ub[hi] - z[hi]) * np.minimum(Fz[hi], 0)))))
-        return Residuals(
-            natural=float(np.max(np.abs(nat))) if nat.size else 0.0,
-            feasibility=float(np.max(feas)) if feas.size else 0.0,
-            complementarity=comp,
-            equations=float(np.max(np.abs(Fz[free]))) if free.any() else 0.0,
-        )
+        return box_residuals(z, np.asarray(self.F(z), dtype=float), self.lb, self.ub)
+
+
+def box_residuals(z, Fz, lb, ub) -> Residuals:
+    """The :class:`Residuals` of ``lb <= z <= ub ⊥ F(z)`` for a point ``z`` and ``Fz = F(z)``."""
+    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(Fz))):
+        inf = float("inf")
+        return Residuals(inf, inf, inf, inf)
+    nat = z - np.clip(z - Fz, lb, ub)
+    feas = np.maximum(np.maximum(lb - z, z - ub), 0.0)
+    lo, hi = np.isfinite(lb), np.isfinite(ub)
+    free = ~lo & ~hi
+    comp = 0.0
+    if lo.any():
+        comp = max(comp, float(np.max(np.abs((z[lo] - lb[lo]) * np.maximum(Fz[lo], 0)))))
+    if hi.any():
+        comp = max(comp, float(np.max(np.abs((ub[hi] - z[hi]) * np.minimum(Fz[hi], 0)))))
+    return Residuals(
+        natural=float(np.max(np.abs(nat))) if nat.size else 0.0,
+        feasibility=float(np.max(feas)) if feas.size else 0.0,
+        complementarity=comp,
+        equations=float(np.max(np.abs(Fz[free]))) if free.any() else 0.0,
+    )
 
 
 class ThicknessStep(MCP, abc.ABC):
@@ -723,7 +727,24 @@ class QP:
         """
         if y is None:
             y = self.estimate_dual(x)
-        return self.as_mlcp().residuals(self.kkt_vector(x, y))
+        # the KKT-MLCP's residuals (see as_mlcp), by products with P and A instead of
+        # assembling the KKT matrix (which costs more than the products, every step)
+        eq, lo, hi = self._rows()
+        z = self.kkt_vector(x, y)
+        x = z[:self.n]
+        ne, nl = eq.size, lo.size
+        mu, lam_lo, lam_hi = z[self.n:self.n + ne], z[self.n + ne:self.n + ne + nl], \
+            z[self.n + ne + nl:]
+        yk = np.zeros(self.m)
+        yk[eq] = mu
+        yk[lo] -= lam_lo
+        yk[hi] += lam_hi
+        Ax = self.A @ x
+        Fz = np.concatenate([self.P @ x + self.q + self.A.T @ yk, Ax[eq] - self.l[eq],
+                             Ax[lo] - self.l[lo], self.u[hi] - Ax[hi]])
+        nfree = self.n + ne
+        lb = np.concatenate([np.full(nfree, -np.inf), np.zeros(nl + hi.size)])
+        return box_residuals(z, Fz, lb, np.full(z.size, np.inf))
 
     def estimate_dual(self, x, active_rtol: float = 1e-7) -> np.ndarray:
         """Sign-admissible least-squares multipliers for ``x`` (see :meth:`residuals`)."""

@@ -198,3 +198,18 @@ def test_small_kkt_polish_and_box_reduction_match_the_sparse_assembly(monkeypatc
     np.testing.assert_allclose(dense[2].q, sparse[2].q, rtol=0, atol=1e-15)
     s = rng.random(dense[2].q.size)
     np.testing.assert_allclose(dense[2].lift(s), sparse[2].lift(s), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_qp_residuals_are_its_kkt_mlcp_residuals(sparse):
+    """QP.residuals computes the KKT-MLCP's residuals by products; the assembled MLCP agrees."""
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        qp = _random_qp(rng, sparse=sparse)
+        for x, y in ((rng.standard_normal(5), rng.standard_normal(4)),
+                     (np.zeros(5), np.zeros(4)), (rng.standard_normal(5), None)):
+            got = qp.residuals(x, y)
+            yy = qp.estimate_dual(x) if y is None else y
+            ref = qp.as_mlcp().residuals(qp.kkt_vector(x, yy))
+            for k in ("natural", "feasibility", "complementarity", "equations"):
+                assert getattr(got, k) == pytest.approx(getattr(ref, k), rel=1e-12, abs=1e-14)
