@@ -727,10 +727,12 @@ class QP:
         """
         if y is None:
             y = self.estimate_dual(x)
-        # the KKT-MLCP's residuals (see as_mlcp), by products with P and A instead of
-        # assembling the KKT matrix (which costs more than the products, every step)
-        eq, lo, hi = self._rows()
         z = self.kkt_vector(x, y)
+        if self.n + self.m <= _SMALL:  # a small dense KKT matrix is cheaper than the products
+            return self.as_mlcp().residuals(z)
+        # the KKT-MLCP's residuals (see as_mlcp), by products with P and A instead of
+        # assembling the sparse KKT matrix (which costs more than the products, every step)
+        eq, lo, hi = self._rows()
         x = z[:self.n]
         ne, nl = eq.size, lo.size
         mu, lam_lo, lam_hi = z[self.n:self.n + ne], z[self.n + ne:self.n + ne + nl], \

@@ -201,8 +201,12 @@ def test_small_kkt_polish_and_box_reduction_match_the_sparse_assembly(monkeypatc
 
 
 @pytest.mark.parametrize("sparse", [False, True])
-def test_qp_residuals_are_its_kkt_mlcp_residuals(sparse):
-    """QP.residuals computes the KKT-MLCP's residuals by products; the assembled MLCP agrees."""
+@pytest.mark.parametrize("small", [64, 0])
+def test_qp_residuals_are_its_kkt_mlcp_residuals(sparse, small, monkeypatch):
+    """QP.residuals computes the KKT-MLCP's residuals (by products above the small-problem
+    size); the assembled MLCP agrees."""
+    import lcp_basal.problems as problems
+    monkeypatch.setattr(problems, "_SMALL", small)
     rng = np.random.default_rng(11)
     for _ in range(5):
         qp = _random_qp(rng, sparse=sparse)
