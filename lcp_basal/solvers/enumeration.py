@@ -22,8 +22,9 @@ old thickness, which is the physical branch when several exist.
 
 When the step carries a predicted thickness (``h_guess``: the last rate extrapolated, set by the
 formulation) the root is first sought by secant steps from ``(h_n, r(h_n))`` and the prediction
-(``predict=True``, the default): in a smooth run they converge in two or three evaluations
-instead of the bracketing's six or so. Their answer is accepted only when it is bracketed by a
+(``predict=True``, the default): in a smooth run a step then takes about five evaluations in
+all (the bypass test, the prediction, three secant steps) instead of the bracketing's seven or
+eight. Their answer is accepted only when it is bracketed by a
 sign change from ``h_n`` and ``r`` falls through it; otherwise the bracketing search decides, as
 it does every step without a prediction.
 
@@ -91,7 +92,7 @@ class Enumeration(Solver):
         Start the root of an entraining or detraining step from the problem's predicted
         thickness ``h_guess`` (the last rate extrapolated) by secant steps, with the bracketing
         search as the fallback. The mode is decided as without it (from ``g(h_n)``); the root
-        is the same to ``rtol``; a step takes about half the evaluations.
+        is the same to ``rtol``; a moving step takes about a third fewer evaluations.
     max_secant : int
         Secant steps before falling back to the bracketing search.
     """
