@@ -61,6 +61,10 @@ from .base import Solution, Solver, Status
 
 __all__ = ["Enumeration"]
 
+#: Relative change of the thickness below which a secant search that stops reducing ``|r|``
+#: has reached the round-off of ``r`` (see :meth:`Enumeration._secant`).
+_ROUNDOFF = 1e-10
+
 
 @dataclass(frozen=True)
 class Enumeration(Solver):
@@ -250,6 +254,7 @@ class Enumeration(Solver):
         x1 = float(guess)
         f1 = r(x1)
         far = x1 if f1 * r_hn < 0.0 else None  # nearest evaluated point past the sign change
+        best = (abs(f1), x1)
         for _ in range(self.max_secant):
             if f1 == 0.0:  # an exact root (x1 is inside (lo, hi), on the side of the mode)
                 return x1
@@ -269,6 +274,16 @@ class Enumeration(Solver):
             f1 = r(x1)
             if f1 * r_hn < 0.0 and (far is None or abs(x1 - hn) < abs(far - hn)):
                 far = x1
+            if abs(x1 - x0) <= _ROUNDOFF * abs(x1) and abs(f1) > 0.5 * best[0]:
+                # stagnation within round-off of a root: on fine grids (N ~ 1e5) r(h) is noise
+                # at the 1e-12 level, and no search resolves it better; keep the best point if
+                # a sign change brackets it on the side of the mode
+                xb = best[1]
+                if far is None or abs(far - hn) < abs(xb - hn):
+                    return None
+                return xb
+            if abs(f1) < best[0]:
+                best = (abs(f1), x1)
         return None
 
     # ---------------------------------------------------------------------------------------
