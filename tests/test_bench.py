@@ -174,3 +174,27 @@ def test_bench_quick_smoke(tmp_path, capsys):
                     "## Warm starts", "## Performance profiles", "## Scaling",
                     "## Work precision", "## Where a step's time goes"):
         assert section in report
+
+
+def test_dolan_more_counts_only_the_steps_a_pair_posed():
+    """Two pairs on a 4-step case: A posed only steps 0-2 (the bed was at rest after) and was
+    fastest on all; B posed all four and was twice as slow on 0-2 and failed step 3. A's curve
+    ends at its success rate (1), B's reaches its success rate 0.75 at tau = 2 and stays."""
+    from lcp_basal.bench.profiles import dolan_more, profile_table
+    from lcp_basal.bench.runner import Record
+
+    def rec(solver, times, posed, status):
+        n = len(times)
+        return Record("c", "f", solver, "mid", 10, 0.1, "level", expected_steps=4, steps=n,
+                      floor=1.0, level=1e-6, solver_time=np.asarray(times, float),
+                      residual=np.full(n, 1e-9), status=np.asarray(status, dtype=object),
+                      posed=np.asarray(posed, bool))
+
+    a = rec("A", [1.0, 1.0, 1.0, 0.0], [True, True, True, False], ["solved"] * 4)
+    b = rec("B", [2.0, 2.0, 2.0, 5.0], [True] * 4, ["solved"] * 3 + ["failed"])
+    curves = dolan_more([a, b], "mid", np.array([1.0, 1.5, 2.0, 10.0]))
+    np.testing.assert_allclose(curves["f/A"], [1.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(curves["f/B"], [0.0, 0.0, 0.75, 0.75])
+    rows = {r["pair"]: r for r in profile_table([a, b], {"mid": 1e-6})}
+    assert rows["f/A"]["steps"] == 3 and rows["f/A"]["success_rate"] == 100.0
+    assert rows["f/B"]["steps"] == 4 and rows["f/B"]["success_rate"] == 75.0

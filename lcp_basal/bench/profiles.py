@@ -18,9 +18,10 @@ shifted geometric means (shift ``10``)
     means are also given divided by the best pair's (so the best is ``1.0``); the units above
     keep the shift meaningful for times of microseconds and residuals of ``1e-12``.
 Dolan--More profiles
-    the fraction of steps a pair solves successfully within a factor ``tau`` of the fastest
+    the fraction of its steps a pair solves successfully within a factor ``tau`` of the fastest
     successful pair on the same step (same case, same step index: the runs share their time
-    grid).
+    grid); over the steps the pair's formulation posed, as the success rate, so a curve ends at
+    the success rate.
 """
 
 from __future__ import annotations
@@ -121,8 +122,10 @@ def dolan_more(records, level_name: str, taus) -> dict:
         ratios = []
         for key in problems:
             times = keyed[key]
+            if pair not in times:  # a step this pair's formulation did not pose
+                continue
             best = min(times.values())
-            t = times.get(pair, math.inf)
+            t = times[pair]
             ratios.append(t / best if math.isfinite(t) and best > 0 else math.inf)
         ratios = np.asarray(ratios)
         out[pair] = np.array([float(np.mean(ratios <= tau)) for tau in taus])

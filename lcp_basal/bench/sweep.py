@@ -18,9 +18,10 @@ Warm-start variants
     :data:`WARM_VARIANTS` at ``(200, dt0)``, against the ``default`` cost runs.
 
 Time budgets: every run has a wall-time cap (``run_budget``) and every pair a total per sweep
-(``pair_budgets[sweep]``, over all its runs of that sweep); a run that hits its cap is recorded
-as ``capped``, and once a pair has used its total its remaining runs of that sweep are recorded
-as ``skipped`` without running.
+(``pair_budgets[sweep]``, over all its runs of that sweep; for the ``regularized`` baseline, per
+case, so that every case has its comparison); a run that hits its cap is recorded as
+``capped``, and once a pair has used its total its remaining runs of that sweep are recorded as
+``skipped`` without running.
 """
 
 from __future__ import annotations
@@ -67,7 +68,9 @@ class Budget:
     def run(self, spec: Spec, case, N: int, dt: float, reference: dict, sweep: str):
         """:func:`lcp_basal.bench.runner.run` within the budgets (or a ``skipped`` record)."""
         kind = sweep.split("#")[0]
-        key = (spec.pair, kind)
+        # the baseline is what every pair is compared with, so it gets its budget per case
+        # (else a slow case would leave the next ones without a comparison)
+        key = (spec.pair, kind) + ((case.key,) if spec.formulation == "regularized" else ())
         total = self.pair_budgets.get(kind, float("inf"))
         left = total - self.used.get(key, 0.0)
         if left <= 0.0:
