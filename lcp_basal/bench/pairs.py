@@ -28,9 +28,9 @@ LEVELS = {"low": 1e-3, "mid": 1e-6, "high": 1e-9}
 
 
 def _enumeration(tol):
-    # rtol is on the new thickness; the natural-map residual is a few times larger (measured:
-    # up to 7 rtol), hence the factor
-    return {"rtol": max(1e-2 * tol, 4e-15), "tol": tol}
+    # rtol is on the new thickness; the natural-map residual can be much larger (measured: up
+    # to 110 rtol, on late steps of the similarity case at rtol = 1e-5), hence the factor
+    return {"rtol": max(1e-3 * tol, 4e-15), "tol": tol}
 
 
 def _lemke(tol):
