@@ -150,7 +150,7 @@ def test_bench_quick_smoke(tmp_path, capsys):
     assert "bench (quick) done" in printed and "fastest exact pair" in printed
     for name in ("runs.csv", "steps.npz", "floors.csv", "costs.csv", "warm.csv", "profiles.csv",
                  "scaling.csv", "work_precision.csv", "targets.csv", "breakdown.csv",
-                 "report.md", "summary.json", "profiles.png", "scaling.png"):
+                 "prediction_agreement.csv", "report.md", "summary.json", "profiles.png", "scaling.png"):
         assert (out / name).stat().st_size > 0, name
     for case in CASES:
         assert (out / f"wp_{case.key}.png").stat().st_size > 5000
@@ -172,7 +172,8 @@ def test_bench_quick_smoke(tmp_path, capsys):
     report = (out / "report.md").read_text()
     for section in ("## Floors", "## Targets (issue 6)", "## Cost per step at N = 200",
                     "## Warm starts", "## Performance profiles", "## Scaling",
-                    "## Work precision", "## Where a step's time goes"):
+                    "## Work precision", "## Where a step's time goes",
+                    "### The predicted start of `enumeration`"):
         assert section in report
 
 
