@@ -805,6 +805,7 @@ class QP:
         rhs = np.concatenate([-self.q, b])
         small = self.n + k <= _SMALL
         if small:  # dense LU: scipy.sparse's overhead would dominate a small system
+            import scipy.linalg as sla
             A = _dense(self.A)[act]
             K = np.block([[_dense(self.P), A.T], [A, np.zeros((k, k))]])
             scale = max(1.0, float(np.abs(K).max())) if K.size else 1.0
@@ -821,7 +822,6 @@ class QP:
                 warnings.simplefilter("ignore")
                 try:
                     if small:
-                        import scipy.linalg as sla
                         fac = sla.lu_factor(K + np.diag(dreg), check_finite=False)
                         if not np.all(np.isfinite(fac[0])) or np.any(np.diag(fac[0]) == 0.0):
                             continue

@@ -54,9 +54,11 @@ __all__ = ["CasadiNewton"]
 
 _KINK = 1.0 - 1.0 / np.sqrt(2.0)
 #: Traced CasADi functions, keyed by (structure, n, len(p)); least recently used dropped first.
-_CHECKED_TRACES: dict = {}
 _FUNCTIONS: OrderedDict = OrderedDict()
 _FUNCTIONS_MAX = 64
+#: Traced functions already checked against the problem's own F: ``{id(F_fun): F_fun}`` (the
+#: strong reference keeps an id from being reused; pruned to the cached functions).
+_CHECKED_TRACES: dict = {}
 
 
 def _casadi():
@@ -273,7 +275,11 @@ class CasadiNewton(Solver):
             # once per traced function: losing the symbols is a property of the trace, not of
             # the parameters (and every answer is checked on the problem's own F below)
             _check_trace(mcp, F, z)
-            _CHECKED_TRACES[id(unchecked)] = unchecked  # a strong reference: the id stays unique
+            if len(_CHECKED_TRACES) >= 2 * _FUNCTIONS_MAX:
+                cached = {id(f) for f, _ in _FUNCTIONS.values()}
+                for k in [k for k in _CHECKED_TRACES if k not in cached]:
+                    del _CHECKED_TRACES[k]
+            _CHECKED_TRACES[id(unchecked)] = unchecked
         t1 = time.perf_counter()
         counts = {"newton": 0, "levenberg_marquardt": 0, "gradient": 0, "evaluations": 0}
 
