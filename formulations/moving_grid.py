@@ -195,6 +195,19 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
     def x0(self, value):
         self._x0 = value
 
+    def restarts(self):
+        """After a failure from ``x0``: the old thickness (``h = h_n``), then the arrest
+        (``h = h_arrest``, the thinning rate at its bound), each with its momentum solution.
+
+        Near an arrest the thin-layer range is stiff and a Newton path from the extrapolated
+        thickness can stall at a kink of the complementarity function. The step can then have
+        two solutions, a detrainment to a thin layer and the arrest; the physical one is the
+        root nearest ``h_n`` (as ``enumeration`` chooses), hence ``h_n`` first."""
+        if self.from_rest:
+            return
+        for h in (self.h_n, self.h_arrest):
+            yield self.pack(self.solve_momentum(h), h)
+
     n_velocities = property(lambda self: self.N)
 
     # -- the reduced maps -------------------------------------------------------------------

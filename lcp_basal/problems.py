@@ -95,6 +95,12 @@ class MCP:
         """Number of variables."""
         return self.lb.size
 
+    def restarts(self):
+        """Alternative starting points for an iterative solver that failed from ``x0`` (an
+        iterable of vectors, computed lazily; none by default). A problem that knows where its
+        hard cases lie (a kink, an arrest) offers them here."""
+        return ()
+
     def residuals(self, z) -> Residuals:
         """Residuals of ``z`` computed from the problem data (see :class:`Residuals`)."""
         z = np.asarray(z, dtype=float)

@@ -387,3 +387,18 @@ def test_enumeration_max_secant_validation():
     from lcp_basal.solvers.enumeration import Enumeration
     with pytest.raises(ValueError, match=r"max_secant = -1 must be an integer >= 0"):
         Enumeration(max_secant=-1)
+
+
+@pytest.mark.parametrize("cells,dt", [(200, 0.005), (400, 0.0025)])
+def test_newton_reaches_the_arrest_of_parez_stop(cells, dt):
+    """The arrest step is stiff (the layer thins to nothing within it) and Newton from the
+    extrapolated thickness stalls there; from the step's alternative starts (h_n, then the
+    arrest) it arrives at enumeration's answer."""
+    kw = dict(t_end=6.3, dt=dt, cells=cells, save_times=[], progress=False)
+    a = lcp_basal.simulate("parez-stop", "moving_grid", "enumeration", **kw)
+    b = lcp_basal.simulate("parez-stop", "moving_grid", "casadi_newton", **kw)
+    assert b.success, b.message
+    stop_a = a.t[np.flatnonzero(a.mode == "rest")[0]]
+    stop_b = b.t[np.flatnonzero(b.mode == "rest")[0]]
+    assert stop_a == stop_b
+    np.testing.assert_allclose(b.h, a.h, rtol=0, atol=1e-6 * np.max(a.h))

@@ -301,3 +301,25 @@ def test_cvxpy_modes_polish_and_retry():
     assert raw.status.ok and 0.0 < np.max(raw.z) < 1e-8          # interior point: not exact
     with pytest.raises(ValueError, match="CVXPY.parameters = 'sometimes'"):
         registry.solver("cvxpy", parameters="sometimes")
+
+
+def test_newton_tries_the_problems_alternative_starts_after_a_failure():
+    """A failure from x0 (here: one Newton step allowed on a cubic) is retried from the problem's
+    ``restarts()``; the answer says so, and without restarts the failure stands."""
+    from lcp_basal.problems import MCP
+    from lcp_basal.solvers.casadi_newton import CasadiNewton
+
+    class WithRestart(MCP):
+        def restarts(self):
+            yield np.array([3.0, 0.5])  # the solution itself
+
+    def F(z):
+        return np.array([1.0, 0.0]) * (z ** 3 - 27.0) + np.array([0.0, 1.0]) * (z - 0.5)
+
+    newton = CasadiNewton(max_iter=1)
+    plain = newton.solve(MCP(F, [-np.inf, 0.0], [np.inf, 1.0], x0=[10.0, 0.0]))
+    assert not plain.status.ok and plain.info["restarts"] == 0
+    sol = newton.solve(WithRestart(F, [-np.inf, 0.0], [np.inf, 1.0], x0=[10.0, 0.0]))
+    assert sol.status.ok and sol.info["restarts"] == 1
+    assert "alternative start 1" in sol.message
+    np.testing.assert_allclose(sol.z, [3.0, 0.5])

@@ -289,45 +289,66 @@ class CasadiNewton(Solver):
             Phi, Da, Db = self._phi(x, Fx, lb, ub, cls)
             return Fx, Phi, Da, Db, 0.5 * float(Phi @ Phi)
 
-        Fz, Phi, Da, Db, psi = merit(z)
-        status, message, it = Status.MAX_ITERATIONS, "", 0
-        for it in range(self.max_iter + 1):
-            if not (np.all(np.isfinite(Fz)) and np.isfinite(psi)):
-                status, message = Status.FAILED, "F is not finite at the iterate"
-                break
-            nat = float(np.max(np.abs(z - np.clip(z - Fz, lb, ub)), initial=0.0))
-            if nat <= self.tol:
-                status, message = Status.SOLVED, f"natural-map residual {nat:.3g} <= tol"
-                break
-            if it == self.max_iter:
-                message = f"{it} iterations, natural-map residual {nat:.3g} > tol"
-                break
-            J = _combine(Da, Db, Jac(z))
-            g = J.T @ Phi
-            accepted = False
-            for kind in ("newton", "levenberg_marquardt", "gradient"):
-                d = self._direction(kind, J, Phi, g, psi)
-                if d is None:
-                    continue
-                slope = float(g @ d)
-                if kind == "newton" and slope > -self.rho * float(np.linalg.norm(d)) ** self.p:
-                    continue
-                step = self._armijo(z, d, psi, slope, merit)
-                if step is not None:
-                    z, (Fz, Phi, Da, Db, psi) = step
-                    counts[kind] += 1
-                    accepted = True
+        def run(z):
+            """Newton from ``z``: ``(z, psi, status, message, iterations)``."""
+            Fz, Phi, Da, Db, psi = merit(z)
+            status, message, it = Status.MAX_ITERATIONS, "", 0
+            for it in range(self.max_iter + 1):
+                if not (np.all(np.isfinite(Fz)) and np.isfinite(psi)):
+                    status, message = Status.FAILED, "F is not finite at the iterate"
                     break
-            if not accepted:
-                status = Status.FAILED
-                message = (f"line search failed in every direction at iteration {it} "
-                           f"(natural-map residual {nat:.3g}): a stationary point of the merit "
-                           "function that is not a solution, or a badly scaled problem")
-                break
+                nat = float(np.max(np.abs(z - np.clip(z - Fz, lb, ub)), initial=0.0))
+                if nat <= self.tol:
+                    status, message = Status.SOLVED, f"natural-map residual {nat:.3g} <= tol"
+                    break
+                if it == self.max_iter:
+                    message = f"{it} iterations, natural-map residual {nat:.3g} > tol"
+                    break
+                J = _combine(Da, Db, Jac(z))
+                g = J.T @ Phi
+                accepted = False
+                for kind in ("newton", "levenberg_marquardt", "gradient"):
+                    d = self._direction(kind, J, Phi, g, psi)
+                    if d is None:
+                        continue
+                    slope = float(g @ d)
+                    if kind == "newton" and slope > -self.rho * float(np.linalg.norm(d)) ** self.p:
+                        continue
+                    step = self._armijo(z, d, psi, slope, merit)
+                    if step is not None:
+                        z, (Fz, Phi, Da, Db, psi) = step
+                        counts[kind] += 1
+                        accepted = True
+                        break
+                if not accepted:
+                    status = Status.FAILED
+                    message = (f"line search failed in every direction at iteration {it} "
+                               f"(natural-map residual {nat:.3g}): a stationary point of the merit "
+                               "function that is not a solution, or a badly scaled problem")
+                    break
+            return z, psi, status, message, it
+
+        z, psi, status, message, it = run(z)
+        restarts = 0
+        if status is not Status.SOLVED and mcp is problem:
+            # a failure from the given start: try the problem's own alternative starts (e.g. a
+            # step that may stop within itself offers the arrest), which cost nothing otherwise
+            for z_alt in problem.restarts():
+                restarts += 1
+                z2, psi2, status2, message2, it2 = run(
+                    np.clip(np.asarray(z_alt, dtype=float).reshape(-1), lb, ub))
+                it += it2
+                if status2 is Status.SOLVED:
+                    z, psi, status = z2, psi2, status2
+                    message = f"{message2} (from the problem's alternative start {restarts}, " \
+                              f"after: {message})"
+                    break
+
         zz, info = view.lift(z)
         if isinstance(problem, QP) and status is Status.SOLVED:
             zz, info["y"] = problem.polish(zz, info["y"])
-        info.update(merit=self.merit, jacobian=jac_source, merit_value=psi, **counts)
+        info.update(merit=self.merit, jacobian=jac_source, merit_value=psi, restarts=restarts,
+                    **counts)
         if status is Status.SOLVED:
             core = residuals_of(problem, zz, info).natural
             if not core <= 10.0 * self.tol:
