@@ -197,13 +197,21 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
 
     def restarts(self):
         """After a failure from ``x0``: the old thickness (``h = h_n``), then the arrest
-        (``h = h_arrest``, the thinning rate at its bound), each with its momentum solution.
+        (``h = h_arrest``, the thinning rate at its bound), each with its momentum solution;
+        from rest, the first-step guess ``h_guess`` times 4, 1/4 and 16.
 
         Near an arrest the thin-layer range is stiff and a Newton path from the extrapolated
         thickness can stall at a kink of the complementarity function. The step can then have
         two solutions, a detrainment to a thin layer and the arrest; the physical one is the
         root nearest ``h_n`` (as ``enumeration`` chooses), hence ``h_n`` first."""
         if self.from_rest:
+            # from rest the only hint is the first-step guess, and a Newton path that starts
+            # too thin can stall at the singular h = 0 (c(h) ~ h^-3/2): try it scaled
+            if self.h_guess is None:
+                return
+            for factor in (4.0, 0.25, 16.0):
+                h = min(self.h_guess * factor, math.inf if self.H is None else self.H)
+                yield self.pack(self.solve_momentum(h), h)
             return
         for h in (self.h_n, self.h_arrest):
             yield self.pack(self.solve_momentum(h), h)
