@@ -402,3 +402,17 @@ def test_newton_reaches_the_arrest_of_parez_stop(cells, dt):
     stop_b = b.t[np.flatnonzero(b.mode == "rest")[0]]
     assert stop_a == stop_b
     np.testing.assert_allclose(b.h, a.h, rtol=0, atol=1e-6 * np.max(a.h))
+
+
+def test_newton_starts_a_near_vertical_bed_from_rest():
+    """At 89.9 deg the first step from rest jumps to h ~ 41 m while the first-step guess is 4 cm;
+    Newton from the guess stalls near the singular h = 0, and the step's restarts (the guess
+    scaled by 4, 1/4, 16) reach enumeration's answer."""
+    scene = lcp_basal.builtin_scene("trento-brittle-start").replace(
+        protocol=lcp_basal.Protocol.constant(89.9))
+    kw = dict(t_end=0.03, dt=0.01, cells=100, save_times=[], progress=False)
+    a = lcp_basal.simulate(scene, "moving_grid", "enumeration", **kw)
+    b = lcp_basal.simulate(scene, "moving_grid", "casadi_newton", **kw)
+    assert b.success, b.message
+    assert a.h[1] > 10.0
+    np.testing.assert_allclose(b.h, a.h, rtol=1e-8)
