@@ -220,6 +220,10 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
 
     # -- the reduced maps -------------------------------------------------------------------
     def _source(self, eta, h):
+        """Source ``G - 2 (mu_w/W) g_perp h eta`` at depths ``eta`` (just ``G`` without walls:
+        a scalar, which broadcasts, and saves the vector operations on the hot path)."""
+        if not self.wall:
+            return self.G
         return self.G - 2.0 * self.wall * self.g_perp * h * eta
 
     def _coefficients(self, h):
@@ -238,10 +242,8 @@ class MovingGridStep(ParametricMCP, ThicknessStep):
         c, a = self._coefficients(h)
         bands = np.array((dt * c / (de * de), dt * a, 1.0)) @ self._T
         lower, diag, upper = bands[:N], bands[N:2 * N], bands[2 * N:]
-        rhs = (np.zeros(N) if self.from_rest else self.v_n) + dt * self.G
-        if self.wall:
-            # source G - 2 (mu_w/W) g_perp h eta, with eta_0 -> deta/4 in the surface half cell
-            rhs = rhs - (2.0 * dt * self.wall * self.g_perp * h) * self._eta_s
+        # the source at the nodes, with eta_0 -> deta/4 in the surface half cell
+        rhs = (np.zeros(N) if self.from_rest else self.v_n) + dt * self._source(self._eta_s, h)
         return lower, diag, upper, rhs
 
     def solve_momentum(self, h_new: float) -> np.ndarray:
