@@ -175,7 +175,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from lcp_basal import physics
+from lcp_basal import physics, scales
 from lcp_basal.errors import SettingError
 from lcp_basal.formulation import Formulation, Repose, State
 from lcp_basal_formulations._fixed_grid_step import Column, FixedGridStep
@@ -228,39 +228,10 @@ class _Passes:
 
 
 def reference_thickness(scene) -> float:
-    """The thickness [m] that ``cells`` cells resolve when the grid spacing is not given.
-
-    With a floor, ``H``. Without: the largest of the initial thickness and the steady thickness
-    the bed tends to at the steepest inclination of the protocol (``h_c`` over a fragile bed,
-    ``h_e`` over a brittle one when positive, else ``h_c``); without walls (brittle bed), the
-    similarity thickness (5.18) at ``scene.run.t_end``. Falls back to ``cells`` grain diameters
-    for a scene that never flows.
-    """
-    if scene.H is not None:
-        return scene.H
-    h0 = _initial_thickness(scene)
-    th = math.radians(scene.protocol.theta_deg_range()[1])
-    tt, gp = math.tan(th), float(physics.g_perp(th, scene.g))
-    hb = 0.0
-    if scene.walls is not None:
-        hc = float(physics.h_c(tt, scene.tan_phi_c, scene.W, scene.mu_w))
-        he = float(physics.h_e(tt, scene.tan_phi_e, scene.W, scene.mu_w))
-        hb = hc if scene.bed.fragile else (he if he > 0.0 else hc)
-    elif not scene.bed.fragile and tt > scene.tan_phi_e:
-        from lcp_basal.analytic.similarity import SimilaritySolution
-        hb = float(SimilaritySolution(tt, gp, scene.tan_phi_c, scene.tan_phi_e, scene.grains.chi,
-                                      scene.grains.D).h(scene.run.t_end))
-    h = max(h0, hb)
-    return h if h > 0.0 else scene.run.cells * scene.grains.D
-
-
-def _initial_thickness(scene) -> float:
-    ini = scene.initial
-    if ini.state == "steady":
-        return scene.steady_initial_thickness()
-    if ini.state == "profile":
-        return float(ini.y[-1])
-    return 0.0
+    """The thickness [m] that ``cells`` cells resolve when the grid spacing is not given
+    (:func:`lcp_basal.scales.reference_thickness`: ``H``, else the steady or similarity thickness
+    the scene tends to)."""
+    return scales.reference_thickness(scene)
 
 
 @dataclass(frozen=True)
@@ -340,7 +311,7 @@ class FixedGrid(Formulation):
             return Column(dy=scene.H / M, M=M, floor=True, h_ref=scene.H)
         href = reference_thickness(scene)
         dy = href / self.cells if self.dy is None else float(self.dy)
-        depth = max(1.5 * href, _initial_thickness(scene) + 0.5 * href)
+        depth = max(1.5 * href, scales.initial_thickness(scene) + 0.5 * href)
         M = int(math.ceil(depth / dy)) + 8
         return Column(dy=dy, M=M, floor=False, h_ref=href)
 

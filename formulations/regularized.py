@@ -85,7 +85,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.sparse as sp
 
-from lcp_basal import physics
+from lcp_basal import physics, scales
 from lcp_basal.errors import SettingError
 from lcp_basal.formulation import Formulation, State
 
@@ -183,22 +183,7 @@ class Regularized(Formulation):
 
     # -- grid --------------------------------------------------------------------------------
     def _reference_thickness(self, scene) -> float:
-        if scene.H is not None:
-            return scene.H
-        h0 = _initial_thickness(scene)
-        th = math.radians(scene.protocol.theta_deg_range()[1])
-        tt, gp = math.tan(th), float(physics.g_perp(th, scene.g))
-        hb = 0.0
-        if scene.walls is not None:
-            hc = float(physics.h_c(tt, scene.tan_phi_c, scene.W, scene.mu_w))
-            he = float(physics.h_e(tt, scene.tan_phi_e, scene.W, scene.mu_w))
-            hb = hc if scene.bed.fragile else (he if he > 0.0 else hc)
-        elif not scene.bed.fragile and tt > scene.tan_phi_e:
-            rate = 1.5 * (tt - scene.tan_phi_e) / (scene.tan_phi_e - scene.tan_phi_c)
-            hb = (rate * math.sqrt(gp) * scene.grains.chi * scene.grains.D
-                  * scene.run.t_end) ** (2.0 / 3.0)
-        h = max(h0, hb)
-        return h if h > 0.0 else self.cells * scene.grains.D
+        return scales.reference_thickness(scene, self.cells)
 
     def initial_state(self, scene) -> State:
         href = self._reference_thickness(scene)
@@ -206,11 +191,11 @@ class Regularized(Formulation):
             M, dy, floor = self.cells, scene.H / self.cells, True
         else:
             dy = href / self.cells
-            depth = max(1.5 * href, _initial_thickness(scene) + 0.5 * href)
+            depth = max(1.5 * href, scales.initial_thickness(scene) + 0.5 * href)
             M, floor = int(math.ceil(depth / dy)) + 8, False
         y = np.arange(M + 1) * dy
         ini = scene.initial
-        h0 = _initial_thickness(scene)
+        h0 = scales.initial_thickness(scene)
         if ini.state == "rest":
             u = np.zeros(M + 1)
         elif ini.state == "steady":
@@ -457,15 +442,6 @@ class Regularized(Formulation):
                 mode = "bypass"
         return State(t=t, h=h, y=ys, u=us, e=e, d=d, mode=mode, surface_velocity=float(us[0]),
                      discharge=q, basal_shear_rate=float(gb), max_shear_rate=gmax, data=data)
-
-
-def _initial_thickness(scene) -> float:
-    ini = scene.initial
-    if ini.state == "steady":
-        return scene.steady_initial_thickness()
-    if ini.state == "profile":
-        return float(ini.y[-1])
-    return 0.0
 
 
 def _too_many(form: Regularized, t_new: float):
