@@ -609,6 +609,86 @@ class MovingGrid(Formulation):
             return {"rel_change": abs(state.h - previous.h) / previous.h}
         return None
 
+    # -- adaptive steps (lcp_basal.stepping) -------------------------------------------------
+    def extrapolate(self, scene, start: State, fine: State, coarse: State) -> State | None:
+        """The Richardson combination ``2 fine - coarse`` of two backward-Euler solutions of
+        the same step (two half steps and one whole), node by node in ``eta``: ``h``, the
+        velocities ``v_i`` and the basal shear rate (a linear function of them and ``h``).
+
+        Both solutions are in the same mode (the time loop checks), so the combination keeps
+        the mode's equalities exactly: a bypass keeps ``h^n``, the floor ``H``, detrainment
+        ``gamma_b = 0``. None (no extrapolation) when the combined layer would leave ``(0, H]``.
+        """
+        h = 2.0 * fine.h - coarse.h
+        if fine.mode == "bypass":
+            h = start.h
+        elif fine.mode == "floor":
+            h = scene.H
+        if not h > 0.0 or (scene.H is not None and h > scene.H) or fine.mode == "rest":
+            return None
+        v = 2.0 * fine.u[:-1] - coarse.u[:-1]
+        gb = 2.0 * fine.basal_shear_rate - coarse.basal_shear_rate
+        if fine.mode == "detrain":
+            gb = 0.0
+        dt = fine.t - start.t
+        e = max(h - start.h, 0.0) / dt
+        d = max(start.h - h, 0.0) / dt
+        return self._make_state(fine.t, h, v, e, d, fine.mode, gb)
+
+    def start_exponent(self, scene, state: State, t: float) -> float | None:
+        """How the first step from rest departs from its limit, ``~ dt^alpha``: ``alpha = 2/3``
+        for a brittle bed (``h ~ t^(2/3)``, (5.18)), ``1/2`` for a fragile one (the jump to
+        ``min(h_c/2, H)``, then a diffusive ``t^(1/2)`` departure)."""
+        return 0.5 if scene.bed.fragile else 2.0 / 3.0
+
+    def switching_function(self, scene, before: State, after: State) -> float | None:
+        """A continuous function of a step's outcome, > 0 while the step stays in
+        ``before.mode`` and <= 0 past the switch, for the time loop to locate the switch.
+
+        Each term pairs a quantity that is positive in the old mode with the multiplier that
+        takes over past the switch, both as rates [1/s] relative to ``Gamma = gamma_max(h)``
+        (a fragile bed: the layer's ``u_0/h``): the start of detrainment ``gamma_b - d/h``,
+        of entrainment ``(gamma_max - gamma_b) - e/h``, its end ``e/h - (gamma_max -
+        gamma_b)``, the end of detrainment ``d/h - gamma_b``, floor contact ``(H - h)
+        Gamma/h - (gamma_b - gamma_max)`` (on the floor ``gamma_b`` exceeds ``gamma_max``),
+        the arrest ``u_0/(Gamma h)`` (the surface velocity falls linearly to 0 there, section
+        5.3, where ``h`` vanishes as a power). The smallest term is returned.
+        """
+        mode = before.mode
+        if mode == "rest":
+            return None
+        if after.mode == "rest" or after.h <= 0.0:
+            return -1.0
+        h = after.h
+        t_mid = 0.5 * (before.t + after.t)
+        fragile = scene.bed.fragile
+        gmax = 0.0 if fragile else float(scene.gamma_max(h, t_mid))
+        gb = after.basal_shear_rate
+        ref = gmax if gmax > 0.0 else max(abs(after.surface_velocity) / h, 1e-300)
+        e, d = after.e / h, after.d / h
+        terms = []
+        floor = scene.H is not None
+        if mode == "bypass":
+            terms.append(gb - d)
+            if not fragile:
+                terms.append(gmax - gb - e)
+        elif mode == "entrain":
+            if fragile:
+                terms.append(e - d)
+            else:
+                terms.append(e - (gmax - gb))
+                terms.append(gb - d)
+            if floor:
+                terms.append((scene.H - h) * ref / h - max(gb - gmax, 0.0))
+        elif mode == "floor":
+            terms.append(gb - d)
+        elif mode == "detrain":
+            terms.append(d - e if fragile else d - gb)
+            terms.append(after.surface_velocity / h)
+        else:  # a mode this formulation does not know: no function
+            return None
+        return min(terms) / ref
+
 
 def first_step_thickness(tan_theta, g_perp, tan_phi_c, tan_phi_e, chi, D, dt) -> float:
     r"""The thickness [m] one backward-Euler step of ``dt`` from rest gives a brittle bed, exactly

@@ -434,8 +434,32 @@ def _similarity_lengths(scene, times: Iterable[tuple[str, float]]) -> list[_Leng
     return out
 
 
+def check_tolerances(rtol, atol) -> tuple[float, float]:
+    """The adaptive run's ``(rtol, atol)``, checked: ``rtol`` in ``[1e-12, 0.5]`` (below, the
+    steps' own round-off and the verdict's tolerance dominate the error; above, the error
+    estimate is meaningless), ``atol`` in ``[0, 1]`` relative to the scene's scales (default
+    ``rtol``). Refused with :class:`~lcp_basal.errors.SceneError`."""
+    if rtol is None:
+        raise SceneError(f"atol = {atol!r} was given without rtol; adaptive steps need rtol "
+                         "(e.g. --rtol 1e-4), and atol defaults to it")
+    out = []
+    for name, value, lo, hi in (("rtol", rtol, 1e-12, 0.5),
+                                ("atol", rtol if atol is None else atol, 0.0, 1.0)):
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            raise SceneError(f"{name} = {value!r} must be a number") from None
+        if isinstance(value, bool) or not (math.isfinite(x) and lo <= x <= hi):
+            raise SceneError(
+                f"{name} = {value!r} must be a number in [{lo:g}, {hi:g}] ({name} is relative: "
+                + ("to each quantity" if name == "rtol" else "to the scene's thickness and "
+                   "velocity scales") + "); e.g. --rtol 1e-4")
+        out.append(x)
+    return out[0], out[1]
+
+
 def check_run(scene, *, t_end: float, dt: float, cells: int | None, max_steps: int | None,
-              n_save: int) -> None:
+              n_save: int, adaptive: bool = False) -> None:
     """Refuse, with :class:`~lcp_basal.errors.SceneError`, a run that cannot be done as asked,
     before any step is taken: too many steps (more than ``max_steps``, default
     :data:`MAX_STEPS`), ``dt > t_end``, too few or too many cells (:data:`MIN_CELLS`,
@@ -454,6 +478,9 @@ def check_run(scene, *, t_end: float, dt: float, cells: int | None, max_steps: i
         The user's limit on the steps; ``None``: :data:`MAX_STEPS`.
     n_save : int
         Number of save times (each may split a step).
+    adaptive : bool
+        Adaptive steps: ``dt`` is the first (or largest) step, and the number of steps is
+        enforced as the run goes instead of from ``t_end/dt``.
     """
     run = scene.run
     dt_src = _flag("--dt", "dt", dt, run.dt)
@@ -485,7 +512,7 @@ def check_run(scene, *, t_end: float, dt: float, cells: int | None, max_steps: i
         steps = n_full + (1 if t_end - n_full * dt > 1e-9 * dt else 0) + landmarks
     else:
         steps = math.inf
-    if steps > limit:
+    if steps > limit and not adaptive:
         how = (f"pass --max-steps {math.ceil(steps)} (max_steps=) to run it anyway"
                if steps <= HARD_MAX_STEPS else "no max_steps can allow it (beyond 2**52 steps "
                                                "the grid times are not distinct floats)")

@@ -193,8 +193,9 @@ class Stream:
             self._f[name].attrs["flag_meanings"] = " ".join(c.names)
             c.changed = False
 
-    def close(self, *, outcome: str, success: bool, message: str) -> None:
-        """Write what is buffered, record how the run ended, and close the file."""
+    def close(self, *, outcome: str, success: bool, message: str, events=()) -> None:
+        """Write what is buffered, record how the run ended (and the run's events, as JSON in
+        the attribute ``events_json``), and close the file."""
         if self._f is None:
             return
         try:
@@ -203,6 +204,7 @@ class Stream:
             self._f.attrs["complete"] = np.int8(outcome == "complete")
             self._f.attrs["success"] = np.int8(bool(success))
             self._f.attrs["message"] = message
+            self._f.attrs["events_json"] = json.dumps([e.to_dict() for e in events])
         finally:
             self._f.close()
             self._f = None

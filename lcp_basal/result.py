@@ -373,6 +373,11 @@ class Result:
     ``profiles`` holds :class:`Profile` objects at the requested save times and the initial and
     final states (a :class:`ProfileSequence`).
 
+    ``events`` lists what happened during an adaptive run (``simulate(..., rtol=...)``): the
+    start from rest, each located switch of the basal condition and each breakpoint of the
+    protocol, as :class:`~lcp_basal.stepping.Event` (``t``, ``kind``, ``before``, ``after``,
+    ``uncertainty``); ``step_size`` is the step-size history ``t[k] - t[k-1]``.
+
     ``success`` is True when every step passed the core's verdict and the run went to the end;
     ``outcome`` is ``"complete"``, ``"interrupted at t = ... s by SIGINT"`` or ``"failed at
     t = ... s"``; ``path`` is the directory holding the result on disk (``None`` in memory).
@@ -387,6 +392,7 @@ class Result:
     settings: dict = field(default_factory=dict)
     outcome: str = "complete"
     path: Path | None = None
+    events: tuple = ()
 
     t = _column_property("t", False, "Times [s].")
     h = _column_property("h", False, "Flow thickness [m].")
@@ -421,7 +427,8 @@ class Result:
                    store=store, success=bool(a.get("success", 0)),
                    message=str(a.get("message", "")),
                    settings=json.loads(a.get("settings_json", "{}")),
-                   outcome=str(a.get("outcome", "")), path=nc.parent)
+                   outcome=str(a.get("outcome", "")), path=nc.parent,
+                   events=_events_from_json(a.get("events_json", "[]")))
 
     # ------------------------------------------------------------------ derived
     @property
@@ -438,6 +445,16 @@ class Result:
         """Per step: True where the core's verdict was ``solved``, or where the formulation
         took the step itself (``"none"``: a bed at rest, a self-integrating formulation)."""
         return np.isin(self.status, ("solved", "none"))
+
+    @property
+    def step_size(self) -> np.ndarray:
+        """The step-size history: ``t[k] - t[k-1]`` per step [s] (aligned with ``t[1:]``)."""
+        return np.diff(self.t)
+
+    @property
+    def adaptive(self) -> bool:
+        """True for a run with error-controlled steps (``rtol``)."""
+        return self.settings.get("rtol") is not None
 
     @property
     def mean_velocity(self) -> np.ndarray:
@@ -513,6 +530,7 @@ class Result:
             "total_iterations": int(iters),
             "total_solve_time_s": solve_t,
             "total_setup_time_s": setup_t,
+            "events": [e.to_dict() for e in self.events],
         }
 
     # ------------------------------------------------------------------ files
@@ -569,6 +587,15 @@ class Result:
         return {k: dest / v for k, v in names.items()}
 
 
+def _events_from_json(text):
+    from .stepping import Event
+    try:
+        rows = json.loads(text)
+        return tuple(Event(**r) for r in rows)
+    except (ValueError, TypeError):
+        return ()
+
+
 def _mean_velocity(q, h):
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(h > 0, q / np.where(h > 0, h, 1), 0.0)
@@ -591,16 +618,17 @@ def _scene_from_json(text, name):
 
 
 def memory_result(scene, formulation, solver, buffer: StepBuffer, profiles: list, *, success,
-                  message, settings, outcome) -> Result:
+                  message, settings, outcome, events=()) -> Result:
     """A :class:`Result` from a run's in-memory buffer and profiles."""
     return Result(scene=scene, formulation=formulation, solver=solver,
                   store=_MemoryStore(buffer.columns(), buffer.codes, list(profiles)),
-                  success=success, message=message, settings=settings, outcome=outcome)
+                  success=success, message=message, settings=settings, outcome=outcome,
+                  events=tuple(events))
 
 
 def file_result(scene, formulation, solver, path: Path, *, success, message, settings,
-                outcome) -> Result:
+                outcome, events=()) -> Result:
     """A :class:`Result` reading the netCDF file in directory ``path``."""
     return Result(scene=scene, formulation=formulation, solver=solver,
                   store=_FileStore(Path(path) / NETCDF_NAME), success=success, message=message,
-                  settings=settings, outcome=outcome, path=Path(path))
+                  settings=settings, outcome=outcome, path=Path(path), events=tuple(events))

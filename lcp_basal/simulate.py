@@ -25,26 +25,11 @@ from .result import (INITIAL_RECORD, NETCDF_NAME, Profile, Result, StepBuffer, f
                      memory_result)
 from .scene import Scene, get_scene
 from .solvers.base import WarmStart
+from .stepping import AdaptiveSteps, FixedSteps, StepFailure, time_grid
 
 __all__ = ["simulate", "time_grid"]
 
 log = logging.getLogger(__name__)
-
-
-def time_grid(t_end: float, dt: float, landmarks=()) -> np.ndarray:
-    """Times ``0, dt, 2 dt, ..., t_end`` with the ``landmarks`` inserted exactly [s].
-
-    Landmarks (inclination changes, save times) split the step they fall in, so the run lands on
-    them; points closer than ``1e-9 dt`` to a grid time are merged into it.
-    """
-    n = int(math.floor(t_end / dt + 1e-9))
-    base = dt * np.arange(n + 1)
-    if t_end - base[-1] > 1e-9 * dt:
-        base = np.append(base, t_end)
-    extra = [t for t in landmarks if 0.0 < t < t_end]
-    grid = np.unique(np.concatenate((base, extra)))
-    keep = np.concatenate(([True], np.diff(grid) > 1e-9 * dt))
-    return grid[keep]
 
 
 def simulate(scene: Scene | str, formulation="moving_grid", solver=None, *,
@@ -52,7 +37,8 @@ def simulate(scene: Scene | str, formulation="moving_grid", solver=None, *,
              save_times=None, formulation_options: dict | None = None,
              solver_options: dict | None = None, progress: bool | None = None,
              throw: bool = True, max_steps: int | None = None, out=None, force: bool = False,
-             handle_signals: bool = False) -> Result:
+             handle_signals: bool = False, rtol: float | None = None,
+             atol: float | None = None) -> Result:
     """Simulate a scene.
 
     Parameters
@@ -65,7 +51,9 @@ def simulate(scene: Scene | str, formulation="moving_grid", solver=None, *,
         ``osqp`` for the fixed grid); a formulation that poses nothing (``regularized``) runs
         with ``solver=None`` only.
     t_end, dt : float, optional
-        Duration and step [s]; default from the scene's ``[run]`` table.
+        Duration and step [s]; default from the scene's ``[run]`` table. With ``rtol`` the
+        steps are adaptive and ``dt``, when given, is the largest step (the scene's ``dt`` is
+        only the first step tried).
     cells : int, optional
         Cells across the layer (passed to the formulation); default from the scene.
     save_times : sequence of float, optional
@@ -102,6 +90,15 @@ def simulate(scene: Scene | str, formulation="moving_grid", solver=None, *,
         stops at once (``KeyboardInterrupt``), still saving the completed steps. Off by
         default: a library does not take the process's signals unasked.
 
+    rtol, atol : float, optional
+        Error-controlled adaptive steps (:mod:`lcp_basal.stepping`): step doubling with local
+        extrapolation (second order where the formulation can combine its states), mode
+        switches located to ``rtol`` in time and listed in ``Result.events``, the start from
+        rest graded. The error of every step is held below ``atol * scale + rtol * |x|`` for
+        the thickness (scale: the scene's reference thickness) and each velocity (scale: its
+        velocity scale, :mod:`lcp_basal.scales`); ``atol`` defaults to ``rtol``. Without
+        ``rtol`` the steps are fixed (``dt``), as before.
+
     Returns
     -------
     Result
@@ -110,21 +107,29 @@ def simulate(scene: Scene | str, formulation="moving_grid", solver=None, *,
     scene = get_scene(scene)
     run = scene.run
     t_end = run.t_end if t_end is None else _positive("t_end", t_end)
+    dt_given = dt is not None
     dt = run.dt if dt is None else _positive("dt", dt)
     save_times = run.save_times if save_times is None else tuple(float(s) for s in save_times)
+    tols = None
+    if rtol is not None or atol is not None:
+        tols = limits.check_tolerances(rtol, atol)
+        if dt is None:
+            dt = min(run.dt, t_end)
     limits.check_run(scene, t_end=t_end, dt=dt, cells=run.cells if cells is None else cells,
-                     max_steps=max_steps, n_save=len(save_times))
+                     max_steps=max_steps, n_save=len(save_times), adaptive=tols is not None)
     with contextlib.ExitStack() as stack:
         guard = stack.enter_context(_SignalGuard()) if handle_signals else None
         # the output place is checked (and locked) before any plugin is built or step taken
         place = None if out is None else stack.enter_context(output.RunDirectory(out,
                                                                                  force=force))
         return _run(scene, formulation, solver, t_end, dt, cells, save_times,
-                    formulation_options, solver_options, progress, throw, place, guard)
+                    formulation_options, solver_options, progress, throw, place, guard,
+                    tols, max_steps, dt_given)
 
 
 def _run(scene, formulation, solver, t_end, dt, cells, save_times, formulation_options,
-         solver_options, progress, throw, place, guard) -> Result:
+         solver_options, progress, throw, place, guard, tols=None, max_steps=None,
+         dt_given=False) -> Result:
     run = scene.run
     fopts = dict(formulation_options or {})
     fcls = registry.load(registry.FORMULATION_GROUP, formulation)
@@ -135,10 +140,20 @@ def _run(scene, formulation, solver, t_end, dt, cells, save_times, formulation_o
     names = (form.name, solv.name if solv is not None else "none")
     settings = {"t_end": t_end, "dt": dt, "formulation": repr(form), "solver": repr(solv),
                 "tol": None if solv is None else solv.tol}
-
-    times = time_grid(t_end, dt, tuple(scene.protocol.breakpoints()) + tuple(save_times))
-    n_steps = len(times) - 1
-    save_idx = {int(np.argmin(np.abs(times - s))) for s in save_times if 0.0 < s <= t_end}
+    landmarks = tuple(scene.protocol.breakpoints()) + tuple(save_times)
+    if tols is None:
+        steps = FixedSteps(t_end, dt, landmarks, save_times)
+    else:
+        reason = getattr(form, "adaptive_unsupported", "")
+        if reason:
+            raise PluginError(f"formulation {form.name!r} cannot take adaptive steps "
+                              f"(rtol/atol): {reason}")
+        settings.update(rtol=tols[0], atol=tols[1], dt=None,
+                        max_step=dt if dt_given else None)
+        steps = AdaptiveSteps(scene, t_end, tols[0], tols[1], landmarks,
+                              scene.protocol.breakpoints(), save_times,
+                              first_step=dt, max_step=dt if dt_given else t_end,
+                              max_steps=limits.MAX_STEPS if max_steps is None else int(max_steps))
     state = form.initial_state(scene)
     if place is None:
         sink = _MemorySink()
@@ -149,50 +164,42 @@ def _run(scene, formulation, solver, t_end, dt, cells, save_times, formulation_o
     sink.append(state, INITIAL_RECORD)
     sink.profile(state)
     last_saved = done = 0
-    warm = None
     failure = None  # (message, diagnostics, t) of the step that failed
     show = sys.stderr.isatty() if progress is None else progress
     bar = None
     if show:
         from tqdm import tqdm
-        bar = tqdm(total=n_steps, desc=scene.name, unit="step", leave=False)
+        bar = tqdm(total=steps.bar_total, desc=scene.name, unit=steps.bar_unit, leave=False)
     try:
-        for k in range(1, n_steps + 1):
+        stepper = steps.run(form, scene, state, sessions, _solve_step)
+        while True:
             if guard is not None and guard.caught is not None:
                 break  # a signal arrived during the previous step: stop at its end
-            t_new, step = float(times[k]), float(times[k] - times[k - 1])
-            posed = form.pose(scene, state, t_new, step)
-            if posed is None:
-                new = form.advance(scene, state, t_new, step)
-                rec = ("none", 0, 0.0, 0.0, 0.0, 0.0, 0)
-            else:
-                try:
-                    new, rec, diag = _solve_step(form, scene, state, posed, t_new, step,
-                                                 sessions, warm)
-                except ConvergenceError as exc:  # re-posed without settling
-                    failure = (str(exc), exc.diagnostics, t_new)
-                    break
-                if diag is not None:
-                    failure = (f"step to t = {t_new:.6g} s failed: {diag['status_message']} "
-                               f"({diag['message']}); scaled residual {diag['residual']:.3g} "
-                               f"(tol {diag['tol']:.3g})", diag, t_new)
-                    break
-                warm = form.warm_start(new, state)
+            try:
+                new, rec, save, advance = next(stepper)
+            except StopIteration:
+                break
+            except StepFailure as exc:
+                failure = (str(exc), exc.diagnostics, exc.t)
+                break
+            except ConvergenceError as exc:  # an adaptive run's collapse
+                failure = (str(exc), exc.diagnostics, state.t)
+                break
             state = new
             sink.append(state, rec)
-            done = k
-            if k in save_idx:
+            done += 1
+            if save:
                 sink.profile(state)
-                last_saved = k
+                last_saved = done
             if bar is not None:
-                bar.update(1)
+                bar.update(advance)
     except BaseException as exc:
         # a bug in a plugin, a second signal, Ctrl-C without handle_signals: keep the steps
         # done, then let the exception go on
         if place is not None:
             kind = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
             outcome = f"{kind} at t = {state.t:.6g} s ({type(exc).__name__})"
-            dest = _save_anyway(sink, place, outcome, f"{outcome}: {exc}")
+            dest = _save_anyway(sink, place, outcome, f"{outcome}: {exc}", steps.events)
             if dest is not None and hasattr(exc, "add_note"):
                 exc.add_note(f"lcp_basal: the {done} steps done are saved in {dest} "
                              f"(marked {kind})")
@@ -204,30 +211,32 @@ def _run(scene, formulation, solver, t_end, dt, cells, save_times, formulation_o
         sink.profile(state)
 
     signame = None
+    events = tuple(steps.events)
     if failure is not None:
         message, diag, t_fail = failure
         outcome = f"failed at t = {t_fail:.6g} s"
-    elif guard is not None and guard.caught is not None and done < n_steps:
+    elif guard is not None and guard.caught is not None and state.t < t_end:
         signame = signal.Signals(guard.caught).name
         outcome = f"interrupted at t = {state.t:.6g} s by {signame}"
-        message = f"interrupted by {signame} at t = {state.t:.6g} s after {done} of " \
-                  f"{n_steps} steps"
+        of = f" of {steps.n_steps}" if not steps.adaptive else ""
+        message = f"interrupted by {signame} at t = {state.t:.6g} s after {done}{of} steps"
     else:
         outcome, message = "complete", "completed"
     success = outcome == "complete"
     if place is None:
         res = memory_result(scene, *names, sink.buffer, sink.profiles, success=success,
-                            message=message, settings=settings, outcome=outcome)
+                            message=message, settings=settings, outcome=outcome,
+                            events=events)
         where = "the exception's .partial"
     else:
-        sink.close(outcome=outcome, success=success, message=message)
+        sink.close(outcome=outcome, success=success, message=message, events=events)
         # the exports of an interrupted run skip the plots: a stopped run should exit promptly
         file_result(scene, *names, place.tmp, success=success, message=message,
-                    settings=settings, outcome=outcome).export(place.tmp,
+                    settings=settings, outcome=outcome, events=events).export(place.tmp,
                                                                 plots=signame is None)
         dest = place.commit(success)
         res = file_result(scene, *names, dest, success=success, message=message,
-                          settings=settings, outcome=outcome)
+                          settings=settings, outcome=outcome, events=events)
         where = f"{dest} (marked {outcome.split()[0]})"
     if failure is not None:
         if throw:
@@ -256,11 +265,11 @@ class _MemorySink:
         self.profiles.append(Profile(state.t, state.h, np.array(state.y), np.array(state.u)))
 
 
-def _save_anyway(sink, place, outcome, message):
+def _save_anyway(sink, place, outcome, message, events=()):
     """Close the stream and commit the partial directory after an unexpected exception; the
     original exception matters more than a second one from here."""
     try:
-        sink.close(outcome=outcome, success=False, message=message)
+        sink.close(outcome=outcome, success=False, message=message, events=tuple(events))
         return place.commit(False)
     except Exception:  # noqa: BLE001
         log.exception("could not save the partial result of an aborted run")

@@ -1,0 +1,535 @@
+r"""How the time loop chooses its steps: a fixed grid, or error-controlled adaptive steps.
+
+Both drivers only *take* steps through the loop's one solve path (``simulate._solve_step``: the
+formulation poses, the run's solver solves in its session, the core judges); they never solve
+anything themselves, and they hand the loop each accepted state to record.
+
+Fixed steps (``simulate(..., dt=...)``)
+---------------------------------------
+``t_k = k dt`` with the protocol's breakpoints and the save times inserted (:func:`time_grid`):
+one backward-Euler step per interval, unchanged from earlier versions.
+
+Adaptive steps (``simulate(..., rtol=..., atol=...)``)
+-------------------------------------------------------
+**Step doubling with local extrapolation.** From the accepted state ``S`` at ``t`` the step of
+``tau`` is taken three times with the formulation's own step: once whole (``C``), and twice of
+``tau/2`` (``F1``, then ``F2``). Backward Euler's local error is ``c tau^2 + O(tau^3)``, so
+
+    E = F2 - C = -(c/2) tau^2 + O(tau^3)
+
+estimates the error of ``F2``, and the accepted state is the Richardson combination
+``2 F2 - C`` (local error ``O(tau^3)``: second order globally) when the formulation can combine
+two of its states (:meth:`~lcp_basal.formulation.Formulation.extrapolate`; the moving grids
+can, node by node in ``eta``; the fixed grid's front is a staircase and cannot, so it stays
+first order). Step doubling was chosen over an embedded pair (BE/BDF2, TR-BDF2) because it
+needs nothing of a formulation but its step, it works through the complementarity conditions
+(every one of the three solves is an ordinary judged step) and its extrapolation is L-stable on
+the stiff diffusion (the stability function ``2/(1 - z/2)^2 - 1/(1 - z)`` tends to 0 as
+``z -> -inf``). What it costs and reaches is measured in the benchmark (``lcp-basal bench``).
+
+**Error norm.** Each quantity against its own physical scale, never a fixed metre: the
+thickness against ``atol L + rtol max(|h_F|, |h_C|)`` and every velocity of the profile against
+``atol U + rtol max(|u_F|, |u_C|)``, with ``L`` and ``U`` the scene's reference thickness and
+velocity (:mod:`lcp_basal.scales`) and ``atol = rtol`` unless given. The norm is the largest of
+these ratios; a step is accepted when it is at most 1. (A purely relative control, ``atol =
+0``, would stall at a start from ``h = 0``.) The next step is
+``tau (0.9 / err)^(1/q)``, within ``[0.2, 4] tau``, with ``q = 2`` (the local error order).
+
+**The singular start from rest.** A brittle bed grows as ``h ~ t^(2/3)`` and a fragile one
+jumps to ``min(h_c/2, H)`` and then departs from it as ``t^(1/2)``: the first step from rest
+carries an error that is a fixed fraction of the answer, whatever ``tau`` (1.74 times the
+similarity thickness on ``parez-brittle-start``), and halving ``tau`` reduces ``E`` only by
+``2^alpha``, ``alpha = 2/3`` or ``1/2`` (:meth:`~lcp_basal.formulation.Formulation.
+start_exponent`; measured from two attempts when a formulation does not say). The first step is
+therefore *graded from t = 0 by the known local behaviour*: its size is controlled with
+``q = alpha`` (so one rejection lands on the right size), it is not extrapolated (the expansion
+in ``tau`` is not a power series there), and the steps after it grow geometrically, ``tau ~
+t sqrt(rtol)``, which is exactly the graded grid ``t_n ~ (n/M)^p`` the local behaviour calls
+for. The first step's error becomes ``atol L`` in absolute terms, a time shift of about the
+first step's length, so its share of the answer at ``T`` falls as ``(rtol L/h(T))^(3/2)``
+instead of staying at 74 %. Seeding the first step from the similarity solution (5.17)-(5.18)
+would be exact only for a brittle bed without walls before the floor; grading applies to every
+start, fragile or brittle, walls or not, and is what is used.
+
+**Mode switches are located, not stepped over.** A step whose three solves do not all stay in
+the mode the column was in (``bypass``, ``entrain``, ``detrain``, ``floor``, ``rest``) contains
+a switch. Its time is found to ``xtol = rtol max(t, tau)`` on single steps of the
+formulation from ``S``, by a safeguarded secant on the formulation's switching function
+(:meth:`~lcp_basal.formulation.Formulation.switching_function`: continuous, positive while the
+step stays in the old mode and negative past the switch -- e.g. ``gamma_b - d/h`` for the start
+of detrainment, ``(H - h) gamma_max/h - (gamma_b - gamma_max)`` for floor contact, the surface
+velocity for an arrest), or by bisection on the mode when there is none. The run then steps to
+just before the switch (error-controlled like any step), restarts there in the new mode, and
+the event is listed in :attr:`Result.events` with its time. The inclination protocol's
+breakpoints and the save times are landed on exactly; a breakpoint is an event too.
+
+**Robustness.** A solve that fails (the verdict rejects it, or the solver gives up) shrinks the
+step by 4 and retries. The step size may not collapse: below ``64 eps t`` (no longer a distinct
+time), or after 60 rejections in a row, the run stops with a
+:class:`~lcp_basal.errors.ConvergenceError` that says why (the last error estimate or the last
+failed solve).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .errors import ConvergenceError
+
+__all__ = ["Event", "FixedSteps", "AdaptiveSteps", "StepFailure", "time_grid"]
+
+#: Safety factor and the limits of the step-size change per step.
+SAFETY, GROW_MAX, SHRINK_MIN = 0.9, 4.0, 0.2
+#: Rejections of one step before the run stops (a collapse).
+MAX_REJECTIONS = 60
+#: Bisection/secant evaluations allowed to locate one switch.
+MAX_LOCATE = 80
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened at a time during a run.
+
+    Attributes
+    ----------
+    t : float
+        When [s] (a located switch: the middle of its bracket).
+    kind : str
+        ``"start"`` (a column at rest starts to flow), ``"switch"`` (a located change of the
+        basal condition) or ``"inclination"`` (a breakpoint of the protocol theta(t)).
+    before, after : str
+        The modes on either side.
+    uncertainty : float
+        Half the width of the bracket the time is known within [s] (0 when exact).
+    """
+
+    t: float
+    kind: str
+    before: str
+    after: str
+    uncertainty: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"t": self.t, "kind": self.kind, "before": self.before, "after": self.after,
+                "uncertainty": self.uncertainty}
+
+
+class StepFailure(Exception):
+    """A step could not be taken: ``message``, the solver's ``diagnostics`` and the time."""
+
+    def __init__(self, message, diagnostics, t):
+        super().__init__(message)
+        self.diagnostics, self.t = diagnostics, t
+
+
+def time_grid(t_end: float, dt: float, landmarks=()) -> np.ndarray:
+    """Times ``0, dt, 2 dt, ..., t_end`` with the ``landmarks`` inserted exactly [s].
+
+    Landmarks (inclination changes, save times) split the step they fall in, so the run lands on
+    them; points closer than ``1e-9 dt`` to a grid time are merged into it.
+    """
+    n = int(math.floor(t_end / dt + 1e-9))
+    base = dt * np.arange(n + 1)
+    if t_end - base[-1] > 1e-9 * dt:
+        base = np.append(base, t_end)
+    extra = [t for t in landmarks if 0.0 < t < t_end]
+    grid = np.unique(np.concatenate((base, extra)))
+    keep = np.concatenate(([True], np.diff(grid) > 1e-9 * dt))
+    return grid[keep]
+
+
+class _Taker:
+    """Takes single steps through the loop's one solve path and sums their statistics."""
+
+    def __init__(self, form, scene, sessions, solve_step):
+        self.form, self.scene, self.sessions = form, scene, sessions
+        self._solve_step = solve_step
+        self.reset()
+
+    def reset(self):
+        self.iters, self.setup, self.solve_t, self.solves = 0, 0.0, 0.0, 0
+        self.residual, self.compl = -math.inf, -math.inf
+        self.status = "none"
+
+    def take(self, state, t_new: float, warm):
+        """The state at ``t_new`` from ``state``; raises :class:`StepFailure`."""
+        step = t_new - state.t
+        posed = self.form.pose(self.scene, state, t_new, step)
+        if posed is None:
+            return self.form.advance(self.scene, state, t_new, step)
+        try:
+            new, rec, diag = self._solve_step(self.form, self.scene, state, posed, t_new, step,
+                                              self.sessions, warm)
+        except ConvergenceError as exc:  # re-posed without settling
+            raise StepFailure(str(exc), exc.diagnostics, t_new) from None
+        status, iters, res, compl, setup, solve_t, solves = rec
+        self.iters += iters
+        self.setup += setup
+        self.solve_t += solve_t
+        self.solves += solves
+        if diag is not None:
+            raise StepFailure(
+                f"step to t = {t_new:.6g} s failed: {diag['status_message']} "
+                f"({diag['message']}); scaled residual {diag['residual']:.3g} "
+                f"(tol {diag['tol']:.3g})", diag, t_new)
+        self.residual = max(self.residual, res)
+        self.compl = max(self.compl, compl)
+        self.status = status
+        return new
+
+    def record(self):
+        """The statistics of the accepted step (every solve it took, rejected ones included)."""
+        if self.solves == 0:
+            rec = ("none", 0, 0.0, 0.0, 0.0, 0.0, 0)
+        else:
+            res = self.residual if self.residual > -math.inf else math.nan
+            compl = self.compl if self.compl > -math.inf else math.nan
+            rec = (self.status, self.iters, res, compl, self.setup, self.solve_t, self.solves)
+        self.reset()
+        return rec
+
+
+class FixedSteps:
+    """One backward-Euler step per interval of :func:`time_grid` (the default)."""
+
+    adaptive = False
+
+    def __init__(self, t_end, dt, landmarks, save_times):
+        self.times = time_grid(t_end, dt, landmarks)
+        self.n_steps = len(self.times) - 1
+        self._save = {int(np.argmin(np.abs(self.times - s))) for s in save_times
+                      if 0.0 < s <= t_end}
+        self.events = []
+        self.bar_total, self.bar_unit = self.n_steps, "step"
+
+    def run(self, form, scene, state, sessions, solve_step):
+        """Yield ``(state, record, save)`` per step; raises :class:`StepFailure`."""
+        taker = _Taker(form, scene, sessions, solve_step)
+        warm = None
+        for k in range(1, self.n_steps + 1):
+            new = taker.take(state, float(self.times[k]), warm)
+            if taker.solves:
+                warm = form.warm_start(new, state)
+            yield new, taker.record(), k in self._save, 1
+            state = new
+
+
+class AdaptiveSteps:
+    """Error-controlled steps with located switches (see the module docstring).
+
+    Parameters
+    ----------
+    scene : Scene
+    t_end : float
+        Duration [s].
+    rtol, atol : float
+        Relative and absolute tolerances (``atol`` relative to the scene's scales).
+    landmarks : sequence of float
+        Times the run must land on (breakpoints, save times) [s].
+    breakpoints : sequence of float
+        The protocol's breakpoints (each one an event).
+    first_step : float
+        The first step tried [s].
+    max_step : float
+        The largest step [s].
+    max_steps : int
+        Largest number of accepted steps.
+    """
+
+    adaptive = True
+
+    def __init__(self, scene, t_end, rtol, atol, landmarks, breakpoints, save_times,
+                 first_step, max_step, max_steps):
+        from . import scales
+        self.t_end, self.rtol, self.atol = t_end, rtol, atol
+        self.L = scales.reference_thickness(scene)
+        self.U = scales.reference_velocity(scene)
+        marks = sorted({float(t) for t in tuple(landmarks) + (t_end,) if 0.0 < t <= t_end})
+        self.landmarks = marks
+        self.breakpoints = {float(t) for t in breakpoints}
+        self.save_times = {float(t) for t in save_times}
+        self.first_step, self.max_step, self.max_steps = first_step, max_step, max_steps
+        self.events: list[Event] = []
+        self.rejected = 0
+        self.bar_total, self.bar_unit = t_end, "s"
+
+    # -- the error norm ------------------------------------------------------------------------
+    def error(self, fine, coarse) -> float:
+        """The scaled error of ``fine`` estimated by ``fine - coarse`` (module docstring)."""
+        eh = abs(fine.h - coarse.h) / (self.atol * self.L
+                                       + self.rtol * max(abs(fine.h), abs(coarse.h)))
+        uf = np.asarray(fine.u, dtype=float)
+        if coarse.u.shape == uf.shape and np.array_equal(
+                np.asarray(coarse.y) * (fine.h or 1.0), np.asarray(fine.y) * (coarse.h or 1.0)):
+            uc = np.asarray(coarse.u, dtype=float)
+        elif len(coarse.y) > 1 and coarse.h > 0.0:
+            uc = np.interp(fine.y, coarse.y, coarse.u, right=0.0)
+        else:
+            uc = np.zeros_like(uf)
+        eu = np.abs(uf - uc) / (self.atol * self.U + self.rtol * np.maximum(np.abs(uf),
+                                                                            np.abs(uc)))
+        return float(max(eh, float(np.max(eu, initial=0.0))))
+
+    # -- the loop --------------------------------------------------------------------------------
+    def run(self, form, scene, state, sessions, solve_step):
+        """Yield ``(state, record, save, dt)`` per accepted step; raises :class:`StepFailure`
+        or :class:`~lcp_basal.errors.ConvergenceError` (a collapse)."""
+        self._taker = _Taker(form, scene, sessions, solve_step)
+        self._form, self._scene = form, scene
+        self._warm = None
+        tau = min(self.first_step, self.max_step, self.t_end)
+        allow_switch = state.mode == "rest"
+        just_cut = False
+        accepted = 0
+        marks = list(self.landmarks)
+        while state.t < self.t_end:
+            while marks and marks[0] <= state.t:
+                marks.pop(0)
+            if not marks:
+                break
+            t = state.t
+            self._rejections, self._last_err, self._last_fail = 0, None, None
+            seen = []  # (step, err) of rejected singular starts, to measure the exponent
+            at_switch = 0
+            while True:
+                if self._rejections > MAX_REJECTIONS or tau <= 0.0 \
+                        or tau < 64.0 * np.finfo(float).eps * t:
+                    self._collapse(t, tau)
+                t_new = t + min(tau, self.max_step)
+                landed = t_new >= marks[0] or marks[0] - t_new < 1e-9 * (t_new - t)
+                if landed:
+                    t_new = marks[0]
+                out = self._attempt(state, t_new, allow_switch, seen, just_cut)
+                if out[0] == "retry":
+                    tau = out[1]
+                    continue
+                if out[0] == "at start":  # a switch right at t: step on in the new mode
+                    at_switch += 1
+                    allow_switch = True
+                    if at_switch == 1:
+                        continue
+                    out = ("accept", out[1], out[2], 2.0, t_new - t, False)
+                _, new, err, q, step, cut = out
+                if cut:
+                    landed = False
+                break
+            accepted += 1
+            if accepted > self.max_steps:
+                raise ConvergenceError(
+                    f"the adaptive run took more than max_steps = {self.max_steps} steps by "
+                    f"t = {new.t:.6g} s of {self.t_end:g} s (rtol = {self.rtol:g}); loosen "
+                    "rtol or raise max_steps", None, {"t": new.t, "steps": accepted})
+            if self._taker.solves:
+                self._warm = form.warm_start(new, state)
+            grow = GROW_MAX if self._rejections == 0 else 1.0
+            fac = SAFETY * err ** (-1.0 / q) if err > 0.0 else grow
+            tau_next = step * min(max(fac, SHRINK_MIN), grow)
+            if landed and tau > step:
+                # a landmark clipped the step: the clip does not shrink the next one
+                tau_next = max(tau_next, min(tau, GROW_MAX * step))
+            tau = tau_next
+            allow_switch = just_cut = bool(cut)
+            allow_switch = allow_switch or at_switch > 0
+            if landed and new.t in self.breakpoints:
+                self.events.append(Event(new.t, "inclination", new.mode, new.mode))
+                allow_switch = True
+            save = landed and new.t in self.save_times
+            yield new, self._taker.record(), save, new.t - state.t
+            state = new
+
+    def _reject(self, tau, failure=None):
+        self._rejections += 1
+        self.rejected += 1
+        if failure is not None:
+            self._last_fail = failure
+        return ("retry", tau)
+
+    def _attempt(self, state, t_new, allow_switch, seen, just_cut=False):
+        """One try of the step to ``t_new``: ``("retry", tau)``, ``("at start", fine, err)``
+        or ``("accept", new, err, q, step, cut)`` (``cut``: the step ends at a switch)."""
+        form, scene, take, warm = self._form, self._scene, self._taker.take, self._warm
+        t = state.t
+        step = t_new - t
+        C = fail_c = None
+        try:
+            C = take(state, t_new, warm)
+        except StepFailure as exc:
+            fail_c = exc
+        try:
+            F1 = take(state, t + 0.5 * step, warm)
+            F2 = take(F1, t_new, warm)
+        except StepFailure as exc:
+            return self._reject(0.25 * step, exc)
+        singular = state.mode == "rest" and state.h == 0.0 and F1.mode != "rest"
+        locates = getattr(form, "locates_events", True)
+        if C is None and (singular or not locates):
+            return self._reject(0.25 * step, fail_c)
+        ref = F1.mode if (allow_switch or singular) else state.mode
+        if C is not None:
+            err = self.error(F2, C)
+            self._last_err = (err, step)
+        if singular:
+            q = self._start_exponent(form, scene, state, t_new, step, seen)
+            if not math.isfinite(err) or err > 1.0:
+                seen.append((step, err))
+                fac = SAFETY * err ** (-1.0 / q) if math.isfinite(err) else 1e-6
+                return self._reject(step * min(max(fac, 1e-6), 0.9))
+            self.events.append(Event(t, "start", state.mode, F1.mode))
+            return ("accept", F2, err, q, step, False)
+        # a switch inside the step is located before the error is judged: the error estimate
+        # of a step across a switch measures the kink, not the step
+        if locates and (C is None or self._switched(state, ref, C, F1, F2)):
+            return self._to_switch(state, ref, step, C, F1, F2, just_cut)
+        if not math.isfinite(err) or err > 1.0:
+            fac = SAFETY * err ** -0.5 if math.isfinite(err) else SHRINK_MIN
+            return self._reject(step * min(max(fac, SHRINK_MIN), 0.9))
+        return ("accept", self._combine(state, F2, C, ref), err, 2.0, step, False)
+
+    def _to_switch(self, state, ref, step, C, F1, F2, just_cut):
+        """Locate the switch inside the step and take the step to it."""
+        take, warm, t = self._taker.take, self._warm, state.t
+        located = self._locate(state, ref, step, C, F1)
+        if located is None:  # the switch is at t itself, within xtol
+            if just_cut:  # ... the one the previous step was cut at: step on across it
+                err = self.error(F2, C) if C is not None else 0.0
+                if C is not None and err > 1.0:
+                    return self._reject(step * min(max(SAFETY * err ** -0.5, SHRINK_MIN),
+                                                   0.9))
+                return ("accept", F2, err, 2.0, step, False)
+            after = next((x.mode for x in (F1, F2, C) if x is not None and x.mode != ref),
+                         F2.mode)
+            self.events.append(Event(t, "switch", ref, after, 0.0))
+            return ("at start", F2, 0.0)
+        a, b, Ca, Cb, xtol = located
+        if Cb is not None and Cb.mode == "rest" and Cb.h == 0.0:
+            # an arrest: the column past it is exactly at rest, so the step ends there (a step
+            # to just short of it would leave a layer too thin to resolve, and the next one
+            # would have to locate the same instant again)
+            self.events.append(Event(t + 0.5 * (a + b), "switch", ref, "rest", 0.5 * (b - a)))
+            return ("accept", Cb, 0.0, 2.0, b, True)
+        if a == step:  # only the two-half-step path switched, at the end of the step
+            err = self.error(F2, C)
+            if err > 1.0:
+                return self._reject(step * min(max(SAFETY * err ** -0.5, SHRINK_MIN), 0.9))
+            self.events.append(Event(t + step, "switch", ref, F2.mode, 0.5 * xtol))
+            return ("accept", F2, err, 2.0, step, True)
+        # the step to just short of the switch, error-controlled like any
+        try:
+            C = Ca if Ca is not None else take(state, t + a, warm)
+            F1 = take(state, t + 0.5 * a, warm)
+            F2 = take(F1, t + a, warm)
+        except StepFailure as exc:
+            return self._reject(0.25 * a, exc)
+        err = self.error(F2, C)
+        self._last_err = (err, a)
+        if err > 1.0:
+            return self._reject(a * min(max(SAFETY * err ** -0.5, SHRINK_MIN), 0.9))
+        if Cb is not None:  # a switch of the basal condition (not a step that failed)
+            self.events.append(Event(t + 0.5 * (a + b), "switch", ref, Cb.mode, 0.5 * (b - a)))
+        return ("accept", self._combine(state, F2, C, ref), err, 2.0, a, Cb is not None)
+
+    # -- pieces ----------------------------------------------------------------------------------
+    @staticmethod
+    def _start_exponent(form, scene, state, t_new, step, seen) -> float:
+        get = getattr(form, "start_exponent", None)
+        alpha = get(scene, state, t_new - 0.5 * step) if get is not None else None
+        if alpha is None and len(seen) >= 2:
+            (t1, e1), (t2, e2) = seen[-2], seen[-1]
+            if e1 > 0 and e2 > 0 and t1 != t2:
+                alpha = math.log(e1 / e2) / math.log(t1 / t2)
+        if alpha is None or not (0.05 <= alpha <= 2.0):
+            alpha = 1.0
+        return float(alpha)
+
+    def _value(self, before, after):
+        get = getattr(self._form, "switching_function", None)
+        return None if get is None else get(self._scene, before, after)
+
+    def _past(self, base, new, ref):
+        """``(past, s)``: whether the outcome ``new`` left the mode ``ref``, and the switching
+        function's value (None when the formulation has none)."""
+        s = self._value(base, new)
+        return (new.mode != ref or (s is not None and s <= 0.0)), s
+
+    def _switched(self, state, ref, C, F1, F2) -> bool:
+        """True when a solve of the step left the mode ``ref``."""
+        base = replace(state, mode=ref)
+        return (self._past(base, C, ref)[0] or self._past(base, F1, ref)[0]
+                or self._past(replace(F1, mode=ref), F2, ref)[0])
+
+    def _locate(self, state, ref, step, C, F1):
+        """Bracket the switch on single steps from ``state``: ``(a, b, state_a, state_b, xtol)``
+        with ``a`` still in ``ref``, ``b`` past it (``state_b`` None when the step to ``b``
+        failed) and ``b - a <= xtol``; None when the switch is within ``xtol`` of ``state.t``.
+        ``C`` is the whole step's outcome (None: it failed)."""
+        t, take, warm = state.t, self._taker.take, self._warm
+        xtol = max(self.rtol * max(t, step), 64.0 * np.finfo(float).eps * max(t, step))
+        base = replace(state, mode=ref)
+        a, b, Ca, Cb = 0.0, step, None, C
+        left = []
+        past, s = self._past(base, F1, ref)
+        if past:
+            b, Cb = 0.5 * step, F1
+        else:
+            a, Ca = 0.5 * step, F1
+            if s is not None:
+                left.append((a, s))
+            if C is not None and not self._past(base, C, ref)[0]:
+                # only the two-half-step path switched: the single step's switch lies past
+                # the step, so the switch is within O(tau^2) of its end
+                return step, step, C, C, xtol
+        side = 1.0
+        for _ in range(MAX_LOCATE):
+            if b - a <= xtol:
+                break
+            x = None
+            if len(left) >= 2:
+                (x1, s1), (x2, s2) = left[-2], left[-1]
+                if s1 != s2:
+                    # secant on the values left of the switch, aimed alternately just past
+                    # and just short of the root so that the bracket closes from both sides
+                    x = x2 - s2 * (x2 - x1) / (s2 - s1) + side * 0.5 * xtol
+                    side = -side
+            if x is None or not (a + 0.01 * (b - a) < x < b - 0.01 * (b - a)):
+                x = 0.5 * (a + b)
+            try:
+                new = take(state, t + x, warm)
+            except StepFailure:
+                b, Cb = x, None  # a single step that cannot be taken counts as past
+                continue
+            past, s = self._past(base, new, ref)
+            if past:
+                b, Cb = x, new
+            else:
+                a, Ca = x, new
+                if s is not None:
+                    left.append((x, s))
+        if a == 0.0:
+            return None
+        return a, b, Ca, Cb, xtol
+
+    def _combine(self, start, fine, coarse, ref):
+        """The Richardson combination ``2 fine - coarse`` when the formulation can make it and
+        both stayed in ``ref``; else ``fine``."""
+        if fine.mode != ref or coarse.mode != ref:
+            return fine
+        get = getattr(self._form, "extrapolate", None)
+        new = get(self._scene, start, fine, coarse) if get is not None else None
+        return fine if new is None else new
+
+    def _collapse(self, t, tau):
+        why = []
+        if self._last_fail is not None:
+            why.append(f"the last attempt failed: {self._last_fail}")
+        if self._last_err is not None:
+            why.append(f"the last error estimate was {self._last_err[0]:.3g} times the "
+                       f"tolerance at a step of {self._last_err[1]:.3g} s")
+        reason = "; ".join(why) or "no attempt succeeded"
+        diag = None if self._last_fail is None else self._last_fail.diagnostics
+        raise ConvergenceError(
+            f"the adaptive step size collapsed at t = {t:.6g} s (step {tau:.3g} s after "
+            f"{self._rejections} rejections, rtol = {self.rtol:g}): {reason}. Loosen rtol, "
+            "refine the grid, or use fixed steps (dt=...)", None, diag or {"t": t, "step": tau})
