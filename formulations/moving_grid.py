@@ -641,6 +641,18 @@ class MovingGrid(Formulation):
         ``min(h_c/2, H)``, then a diffusive ``t^(1/2)`` departure)."""
         return 0.5 if scene.bed.fragile else 2.0 / 3.0
 
+    def start_mode(self, scene, state: State, t: float) -> str | None:
+        """The mode just after a start from rest at ``t``: ``entrain`` (a brittle bed grows from
+        ``h = 0``; a fragile one jumps to ``h_c/2``), or ``floor`` for a fragile jump that
+        reaches the floor (``h_c/2 >= H``). A first step that ends in another mode has a
+        switch inside it."""
+        if scene.bed.fragile and scene.H is not None:
+            jump = physics.fragile_jump(scene.tan_theta(t), scene.tan_phi_c, scene.W,
+                                        scene.mu_w, scene.H)
+            if jump >= scene.H:
+                return "floor"
+        return "entrain"
+
     def switching_function(self, scene, before: State, after: State) -> float | None:
         """A continuous function of a step's outcome, > 0 while the step stays in
         ``before.mode`` and <= 0 past the switch, for the time loop to locate the switch.

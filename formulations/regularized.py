@@ -156,6 +156,10 @@ class Regularized(Formulation):
 
     name = "regularized"
     poses = ()  # integrates its own steps: runs with solver=None only
+    adaptive_unsupported = (
+        "it integrates its own steps with solve_ivp (BDF), which already controls the error: "
+        "set formulation_options={'rtol': ..., 'atol': ...} (--formulation-option rtol=...) "
+        "and a long dt instead")
     default_solver = None
     cells: int = 200
     epsilon: float = 1e-5

@@ -3,7 +3,8 @@
 ::
 
     lcp-basal run [SCENE-NAME | scene.toml] [--formulation F] [--solver S] [--cells N]
-                  [--dt DT] [--t-end T] [--max-steps N] [--out DIR] [--force]
+                  [--dt DT] [--t-end T] [--rtol R [--atol A]] [--max-steps N]
+                  [--out DIR] [--force]
     lcp-basal scenes
     lcp-basal list
     lcp-basal figures [--out DIR] [--quick]
@@ -48,7 +49,14 @@ def _parser() -> argparse.ArgumentParser:
                    help="solver plugin name (default: the formulation's default solver; a "
                         "formulation that integrates its own steps, regularized, takes none)")
     r.add_argument("--cells", type=int, default=None, help="cells across the layer")
-    r.add_argument("--dt", type=float, default=None, help="time step [s]")
+    r.add_argument("--dt", type=float, default=None,
+                   help="time step [s] (with --rtol: the largest step)")
+    r.add_argument("--rtol", type=float, default=None,
+                   help="adaptive steps under this relative error tolerance (step doubling "
+                        "with extrapolation, located mode switches), e.g. 1e-4")
+    r.add_argument("--atol", type=float, default=None,
+                   help="absolute tolerance of the adaptive steps, relative to the scene's "
+                        "thickness and velocity scales (default: rtol)")
     r.add_argument("--t-end", type=float, default=None, help="duration [s]")
     r.add_argument("--max-steps", type=int, default=None,
                    help="largest number of steps the run may take (a longer run is refused "
@@ -152,6 +160,7 @@ def _run(args) -> int:
     # only here, where the command owns the process
     result = simulate(scene, formulation=args.formulation, solver=args.solver, cells=args.cells,
                       dt=args.dt, t_end=args.t_end, max_steps=args.max_steps,
+                      rtol=args.rtol, atol=args.atol,
                       formulation_options=fopts or None, solver_options=sopts or None,
                       progress=False if args.no_progress else None, out=args.out,
                       force=args.force, handle_signals=True)
@@ -161,6 +170,10 @@ def _run(args) -> int:
     print(f"{scene.name}: {s['steps']} steps with {result.formulation}/{result.solver}, "
           f"t_end = {s['t_end']:g} s, final h = {s['final']['h']:.6g} m, surface velocity = "
           f"{s['final']['surface_velocity']:.6g} m/s, max residual = {s['max_residual']:.2e}")
+    for ev in result.events:
+        if ev.kind != "inclination":
+            pm = f" +- {ev.uncertainty:.2g}" if ev.uncertainty else ""
+            print(f"  event t = {ev.t:.10g}{pm} s: {ev.kind} {ev.before} -> {ev.after}")
     for name, path in paths.items():
         print(f"  {name:17s} {path}")
     return 0

@@ -23,6 +23,24 @@ The plugin contract
   the floor, a bypass) must use that tolerance, not one of their own.
 * ``warm_start`` returns hints for the next solve (a dict; see
   :class:`lcp_basal.solvers.base.WarmStart`).
+
+Adaptive steps (``simulate(..., rtol=...)``, :mod:`lcp_basal.stepping`)
+---------------------------------------------------------------------
+Every formulation that poses steps can run with error-controlled steps; these optional hooks
+make it better at it (the defaults are safe):
+
+* ``extrapolate(scene, start, fine, coarse)``: the Richardson combination ``2 fine - coarse``
+  of the two-half-step and the whole-step solutions as a :class:`State` (second order), or
+  ``None`` (default: no extrapolation, first order).
+* ``switching_function(scene, before, after)``: a continuous number, > 0 while a step from
+  ``before`` stays in ``before.mode`` and <= 0 past a switch, to locate switches by a secant
+  (default ``None``: bisection on the mode label).
+* ``start_exponent(scene, state, t)`` and ``start_mode(scene, state, t)``: how the first step
+  from rest departs from its limit (``~ dt^alpha``) and the mode it starts in (default: the
+  exponent is measured from two attempts, the mode not checked).
+* ``locates_events = False`` when mode labels flip from step to step for reasons of the
+  discretisation (nothing to locate); ``adaptive_unsupported = "reason"`` refuses adaptive
+  steps with that reason.
 """
 
 from __future__ import annotations
@@ -114,6 +132,10 @@ class Formulation(abc.ABC):
     takes_cells: ClassVar[bool] = True
     #: Re-poses allowed in one step before the loop gives up.
     max_requests: ClassVar[int] = 10_000
+    #: Adaptive steps locate mode switches (module docstring).
+    locates_events: ClassVar[bool] = True
+    #: Why this formulation cannot take adaptive steps ("" when it can).
+    adaptive_unsupported: ClassVar[str] = ""
 
     @property
     def needs_solver(self) -> bool:
@@ -152,4 +174,21 @@ class Formulation(abc.ABC):
 
     def warm_start(self, state: State, previous: State) -> dict | None:
         """Hints for the next solve (solvers may ignore them)."""
+        return None
+
+    # -- adaptive steps (optional; see the module docstring) -----------------------------------
+    def extrapolate(self, scene, start: State, fine: State, coarse: State) -> State | None:
+        """``2 fine - coarse`` as a State, or None (no local extrapolation)."""
+        return None
+
+    def switching_function(self, scene, before: State, after: State) -> float | None:
+        """> 0 while a step from ``before`` stays in its mode, <= 0 past a switch; or None."""
+        return None
+
+    def start_exponent(self, scene, state: State, t: float) -> float | None:
+        """``alpha`` of the first step's departure ``~ dt^alpha`` from rest, or None."""
+        return None
+
+    def start_mode(self, scene, state: State, t: float) -> str | None:
+        """The mode just after a start from rest at ``t``, or None (not checked)."""
         return None

@@ -210,6 +210,11 @@ class Stream:
             self._f = None
 
 
+def _number(x) -> float:
+    """A float attribute (NaN for a setting that does not apply: dt of an adaptive run)."""
+    return math.nan if x is None else float(x)
+
+
 def run_attributes(scene, formulation, solver, settings: dict) -> dict:
     """The global attributes of a run's file."""
     from . import __version__
@@ -226,7 +231,9 @@ def run_attributes(scene, formulation, solver, settings: dict) -> dict:
         "solver_settings": str(settings.get("solver", "")),
         "tol": math.nan if tol is None else float(tol),
         "t_end": float(settings.get("t_end", math.nan)),
-        "dt": float(settings.get("dt", math.nan)),
+        "dt": _number(settings.get("dt")),
+        "rtol": _number(settings.get("rtol")),
+        "atol": _number(settings.get("atol")),
         "settings_json": json.dumps(settings),
     }
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_result", "MAX_POINTS", "MAX_PROFILES"]
+__all__ = ["plot_result", "plot_step_size", "MAX_POINTS", "MAX_PROFILES"]
 
 #: Instants drawn per series (a 10^6-step run is decimated; a line plot shows no more anyway).
 MAX_POINTS = 20_000
@@ -120,7 +120,42 @@ def plot_result(result, out: str | Path, *, max_points: int = MAX_POINTS,
     paths["profiles"] = out / "profiles.png"
     fig.savefig(paths["profiles"], dpi=130)
     plt.close(fig)
+    if result.adaptive:
+        paths["step_size"] = plot_step_size(result, out / "step_size.png",
+                                            max_points=max_points)
     return paths
+
+
+def plot_step_size(result, path: str | Path, *, max_points: int = MAX_POINTS) -> Path:
+    """The step-size history of an adaptive run, ``dt`` against the time the step ends (both
+    logarithmic: a start from rest spans decades), with the run's events marked."""
+    plt = _pyplot()
+    t = np.asarray(result.t)
+    dt = np.diff(t)
+    te = t[1:]
+    keep = _evenly(np.arange(te.size), max_points)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
+    ax.loglog(te[keep], dt[keep], "k.-", lw=0.8, ms=2.5, label="step size Δt")
+    colours = {"start": "tab:green", "switch": "tab:red", "inclination": "tab:purple"}
+    seen = set()
+    for ev in result.events:
+        x = ev.t if ev.t > 0.0 else (te[0] if te.size else 1.0)
+        label = None if ev.kind in seen else f"event: {ev.kind}"
+        seen.add(ev.kind)
+        ax.axvline(x, color=colours.get(ev.kind, "0.4"), ls="--", lw=1, label=label)
+        if ev.kind != "inclination":
+            ax.annotate(f"{ev.before}→{ev.after}", (x, 0.97), xycoords=("data", "axes fraction"),
+                        rotation=90, va="top", ha="right", fontsize=7)
+    rtol = result.settings.get("rtol")
+    ax.set_xlabel("time t [s] (end of the step)")
+    ax.set_ylabel("step size Δt [s]")
+    ax.set_title(f"{result.scene.name} — {result.formulation} / {result.solver}: adaptive steps, "
+                 f"rtol = {rtol:g}, {dt.size} steps", fontsize=9)
+    ax.legend(fontsize=8, loc="lower right")
+    path = Path(path)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
 
 
 def _evenly(indices, m: int) -> np.ndarray:

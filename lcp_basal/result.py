@@ -33,7 +33,7 @@ NETCDF_NAME = "result.nc"
 
 #: Every file a result directory holds (anything else in a directory means it is not ours).
 RESULT_FILES = (NETCDF_NAME, "timeseries.csv", "summary.json", "thickness.png",
-                "surface_velocity.png", "profiles.png")
+                "surface_velocity.png", "profiles.png", "step_size.png")
 
 #: name -> (kind, units, long_name) of every per-instant column, in storage order. ``kind``:
 #: ``"phys"`` (float64, from the State), ``"stat"`` (float64 solver statistic), ``"int"``

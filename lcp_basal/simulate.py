@@ -19,7 +19,8 @@ import time
 import numpy as np
 
 from . import limits, output, registry
-from .errors import ConvergenceError, Interrupted, PluginError, SceneError, UnsupportedProblem
+from .errors import (ConvergenceError, Interrupted, PluginError, SceneError, SettingError,
+                     UnsupportedProblem)
 from .formulation import Request
 from .result import (INITIAL_RECORD, NETCDF_NAME, Profile, Result, StepBuffer, file_result,
                      memory_result)
@@ -146,7 +147,7 @@ def _run(scene, formulation, solver, t_end, dt, cells, save_times, formulation_o
     else:
         reason = getattr(form, "adaptive_unsupported", "")
         if reason:
-            raise PluginError(f"formulation {form.name!r} cannot take adaptive steps "
+            raise SettingError(f"formulation {form.name!r} cannot take adaptive steps "
                               f"(rtol/atol): {reason}")
         settings.update(rtol=tols[0], atol=tols[1], dt=None,
                         max_step=dt if dt_given else None)

@@ -298,10 +298,15 @@ class AdaptiveSteps:
                 if self._rejections > MAX_REJECTIONS or tau <= 0.0 \
                         or tau < 64.0 * np.finfo(float).eps * t:
                     self._collapse(t, tau)
-                t_new = t + min(tau, self.max_step)
-                landed = t_new >= marks[0] or marks[0] - t_new < 1e-9 * (t_new - t)
+                step = min(tau, self.max_step)
+                remaining = marks[0] - t
+                landed = remaining <= step * (1.0 + 1e-9)
                 if landed:
                     t_new = marks[0]
+                elif remaining < 2.0 * step:
+                    t_new = t + 0.5 * remaining  # two equal steps, not one and a sliver
+                else:
+                    t_new = t + step
                 out = self._attempt(state, t_new, allow_switch, seen, just_cut)
                 if out[0] == "retry":
                     tau = out[1]
@@ -327,9 +332,9 @@ class AdaptiveSteps:
             grow = GROW_MAX if self._rejections == 0 else 1.0
             fac = SAFETY * err ** (-1.0 / q) if err > 0.0 else grow
             tau_next = step * min(max(fac, SHRINK_MIN), grow)
-            if landed and tau > step:
+            if tau > step and self._rejections == 0:
                 # a landmark clipped the step: the clip does not shrink the next one
-                tau_next = max(tau_next, min(tau, GROW_MAX * step))
+                tau_next = max(tau_next, tau)
             tau = tau_next
             allow_switch = just_cut = bool(cut)
             allow_switch = allow_switch or at_switch > 0
@@ -372,6 +377,13 @@ class AdaptiveSteps:
             err = self.error(F2, C)
             self._last_err = (err, step)
         if singular:
+            expected = self._start_mode(state, t_new, step)
+            if expected is not None and any(x is not None and x.mode != expected
+                                            for x in (F1, F2, C)):
+                # the first step already reached another mode (a floor, say): a switch after
+                # the start, which the clipped error estimate cannot see; the start is shorter
+                self._last_err = (math.inf, step)
+                return self._reject(0.1 * step)
             q = self._start_exponent(form, scene, state, t_new, step, seen)
             if not math.isfinite(err) or err > 1.0:
                 seen.append((step, err))
@@ -443,6 +455,10 @@ class AdaptiveSteps:
         if alpha is None or not (0.05 <= alpha <= 2.0):
             alpha = 1.0
         return float(alpha)
+
+    def _start_mode(self, state, t_new, step):
+        get = getattr(self._form, "start_mode", None)
+        return None if get is None else get(self._scene, state, t_new - 0.5 * step)
 
     def _value(self, before, after):
         get = getattr(self._form, "switching_function", None)
