@@ -87,6 +87,8 @@ SAFETY, GROW_MAX, SHRINK_MIN = 0.9, 4.0, 0.2
 MAX_REJECTIONS = 60
 #: Bisection/secant evaluations allowed to locate one switch.
 MAX_LOCATE = 80
+#: The ``after`` of a located switch until the step past it is accepted.
+PENDING = "?"
 
 
 @dataclass(frozen=True)
@@ -313,7 +315,7 @@ class AdaptiveSteps:
                     continue
                 if out[0] == "at start":  # a switch right at t: step on in the new mode
                     at_switch += 1
-                    allow_switch = True
+                    allow_switch = just_cut = True
                     if at_switch == 1:
                         continue
                     out = ("accept", out[1], out[2], 2.0, t_new - t, False)
@@ -341,9 +343,24 @@ class AdaptiveSteps:
             if landed and new.t in self.breakpoints:
                 self.events.append(Event(new.t, "inclination", new.mode, new.mode))
                 allow_switch = True
+            self._settle_pending(new)
             save = landed and new.t in self.save_times
             yield new, self._taker.record(), save, new.t - state.t
             state = new
+
+    def _settle_pending(self, new):
+        """Give a located switch whose far side was not seen the mode of the step after it
+        (or drop it, when that step is still in the old mode: a spurious crossing)."""
+        for k in range(len(self.events) - 1, -1, -1):
+            ev = self.events[k]
+            if ev.after != PENDING:
+                continue
+            if new.t <= ev.t:
+                continue  # the step that ends just short of it
+            if new.mode == ev.before:
+                del self.events[k]
+            else:
+                self.events[k] = replace(ev, after=new.mode)
 
     def _reject(self, tau, failure=None):
         self._rejections += 1
@@ -403,7 +420,7 @@ class AdaptiveSteps:
     def _to_switch(self, state, ref, step, C, F1, F2, just_cut):
         """Locate the switch inside the step and take the step to it."""
         take, warm, t = self._taker.take, self._warm, state.t
-        located = self._locate(state, ref, step, C, F1)
+        located = self._locate(state, ref, step, C, F1, F2)
         if located is None:  # the switch is at t itself, within xtol
             if just_cut:  # ... the one the previous step was cut at: step on across it
                 err = self.error(F2, C) if C is not None else 0.0
@@ -411,37 +428,37 @@ class AdaptiveSteps:
                     return self._reject(step * min(max(SAFETY * err ** -0.5, SHRINK_MIN),
                                                    0.9))
                 return ("accept", F2, err, 2.0, step, False)
-            after = next((x.mode for x in (F1, F2, C) if x is not None and x.mode != ref),
-                         F2.mode)
-            self.events.append(Event(t, "switch", ref, after, 0.0))
+            # settled by the step after it (dropped if that one stays in ref)
+            self.events.append(Event(t, "switch", ref, PENDING, self._xtol(t, step)))
             return ("at start", F2, 0.0)
-        a, b, Ca, Cb, xtol = located
-        if Cb is not None and Cb.mode == "rest" and Cb.h == 0.0:
+        a, b, left, right, xtol = located
+        past = right.get("past_state")
+        if past is not None and past.mode == "rest" and past.h == 0.0:
             # an arrest: the column past it is exactly at rest, so the step ends there (a step
             # to just short of it would leave a layer too thin to resolve, and the next one
             # would have to locate the same instant again)
             self.events.append(Event(t + 0.5 * (a + b), "switch", ref, "rest", 0.5 * (b - a)))
-            return ("accept", Cb, 0.0, 2.0, b, True)
-        if a == step:  # only the two-half-step path switched, at the end of the step
-            err = self.error(F2, C)
-            if err > 1.0:
-                return self._reject(step * min(max(SAFETY * err ** -0.5, SHRINK_MIN), 0.9))
-            self.events.append(Event(t + step, "switch", ref, F2.mode, 0.5 * xtol))
-            return ("accept", F2, err, 2.0, step, True)
+            return ("accept", past, 0.0, 2.0, b, True)
         # the step to just short of the switch, error-controlled like any
         try:
-            C = Ca if Ca is not None else take(state, t + a, warm)
-            F1 = take(state, t + 0.5 * a, warm)
-            F2 = take(F1, t + a, warm)
+            C = left["C"] if left.get("C") is not None else take(state, t + a, warm)
+            if left.get("F2") is not None:
+                F2 = left["F2"]
+            else:
+                F1 = take(state, t + 0.5 * a, warm)
+                F2 = take(F1, t + a, warm)
         except StepFailure as exc:
             return self._reject(0.25 * a, exc)
         err = self.error(F2, C)
         self._last_err = (err, a)
         if err > 1.0:
             return self._reject(a * min(max(SAFETY * err ** -0.5, SHRINK_MIN), 0.9))
-        if Cb is not None:  # a switch of the basal condition (not a step that failed)
-            self.events.append(Event(t + 0.5 * (a + b), "switch", ref, Cb.mode, 0.5 * (b - a)))
-        return ("accept", self._combine(state, F2, C, ref), err, 2.0, a, Cb is not None)
+        if past is not None:  # a switch of the basal condition (not a step that failed)
+            # the mode past it is the probe's, or (when only the extrapolated switching
+            # function crossed) the next step's: filled in when that step is accepted
+            after = past.mode if past.mode != ref else PENDING
+            self.events.append(Event(t + 0.5 * (a + b), "switch", ref, after, 0.5 * (b - a)))
+        return ("accept", self._combine(state, F2, C, ref), err, 2.0, a, past is not None)
 
     # -- pieces ----------------------------------------------------------------------------------
     @staticmethod
@@ -476,34 +493,76 @@ class AdaptiveSteps:
         return (self._past(base, C, ref)[0] or self._past(base, F1, ref)[0]
                 or self._past(replace(F1, mode=ref), F2, ref)[0])
 
-    def _locate(self, state, ref, step, C, F1):
-        """Bracket the switch on single steps from ``state``: ``(a, b, state_a, state_b, xtol)``
-        with ``a`` still in ``ref``, ``b`` past it (``state_b`` None when the step to ``b``
-        failed) and ``b - a <= xtol``; None when the switch is within ``xtol`` of ``state.t``.
-        ``C`` is the whole step's outcome (None: it failed)."""
-        t, take, warm = state.t, self._taker.take, self._warm
-        xtol = max(self.rtol * max(t, step), 64.0 * np.finfo(float).eps * max(t, step))
+    def _probe(self, state, ref, x, extrapolated, C=None, F1=None, F2=None):
+        """The outcome of the step of ``x`` from ``state``: ``{"past": bool, "s": value or
+        None, "C", "F2", "past_state"}``. ``extrapolated``: the switching function of the
+        Richardson combination ``2 s(F2) - s(C)`` of the whole step and its two halves
+        (accurate to O(x^3), so the switch time is as accurate as the steps); else the
+        single step's (O(x^2)) or its mode label. A step that fails counts as past."""
+        take, warm, t = self._taker.take, self._warm, state.t
         base = replace(state, mode=ref)
-        a, b, Ca, Cb = 0.0, step, None, C
-        left = []
-        past, s = self._past(base, F1, ref)
-        if past:
-            b, Cb = 0.5 * step, F1
+        try:
+            if C is None:
+                C = take(state, t + x, warm)
+            if extrapolated and F2 is None:
+                F1 = take(state, t + 0.5 * x, warm)
+                F2 = take(F1, t + x, warm)
+        except StepFailure:
+            return {"past": True, "s": None, "C": None, "F2": None, "past_state": None}
+        sc = self._value(base, C)
+        if extrapolated:
+            sf = self._value(replace(F1, mode=ref), F2)
+            s = 2.0 * sf - sc
+            past = s <= 0.0
+            # the state past the switch to keep, for an arrest: the finer one
+            ps = F2 if F2.mode != ref else C
         else:
-            a, Ca = 0.5 * step, F1
-            if s is not None:
-                left.append((a, s))
-            if C is not None and not self._past(base, C, ref)[0]:
-                # only the two-half-step path switched: the single step's switch lies past
-                # the step, so the switch is within O(tau^2) of its end
-                return step, step, C, C, xtol
+            s = sc
+            past = C.mode != ref or (s is not None and s <= 0.0)
+            ps = C
+        return {"past": past, "s": s, "C": C, "F2": F2 if extrapolated else None,
+                "past_state": ps if past else None}
+
+    def _xtol(self, t, step):
+        """How closely a switch is located [s]: ``rtol`` of the time (or of the step)."""
+        return max(self.rtol * max(t, step), 64.0 * np.finfo(float).eps * max(t, step))
+
+    def _locate(self, state, ref, step, C, F1, F2):
+        """Bracket the switch: ``(a, b, left, right, xtol)`` with the step of ``a`` still in
+        ``ref`` and that of ``b`` past it, ``b - a <= xtol`` (``left``/``right``: their
+        probes, :meth:`_probe`); None when the switch is within ``xtol`` of ``state.t``.
+        ``C`` is the whole step's outcome (None: it failed)."""
+        t = state.t
+        xtol = self._xtol(t, step)
+        base = replace(state, mode=ref)
+        # with a switching function and an extrapolating formulation the switch is located on
+        # the extrapolated function (3 solves per probe); else on single steps (1 solve)
+        # (not towards an arrest: h vanishes there as a power of t_a - t, the expansion in the
+        # step fails, and single steps locate it)
+        extrapolated = (C is not None and "rest" not in (C.mode, F2.mode)
+                        and self._value(base, C) is not None
+                        and self._combine(state, F2, C, F2.mode) is not F2)
+        full = None
+        if extrapolated:
+            full = self._probe(state, ref, step, True, C, F1, F2)
+            if not full["past"]:
+                extrapolated = False  # only the labels saw it: fall back to them
+        if not extrapolated:
+            full = self._probe(state, ref, step, False, C)
+            if not full["past"]:
+                # the single step stays in ref: only the two-half-step path switched, so the
+                # switch is within O(tau^2) of the step's end
+                full = {"past": True, "s": None, "C": C, "F2": None, "past_state": F2}
+                return step, step, {"C": C, "F2": F2}, full, xtol
+        a, b, left, right = 0.0, step, None, full
+        pts = []
         side = 1.0
         for _ in range(MAX_LOCATE):
             if b - a <= xtol:
                 break
             x = None
-            if len(left) >= 2:
-                (x1, s1), (x2, s2) = left[-2], left[-1]
+            if len(pts) >= 2:
+                (x1, s1), (x2, s2) = pts[-2], pts[-1]
                 if s1 != s2:
                     # secant on the values left of the switch, aimed alternately just past
                     # and just short of the root so that the bracket closes from both sides
@@ -511,21 +570,16 @@ class AdaptiveSteps:
                     side = -side
             if x is None or not (a + 0.01 * (b - a) < x < b - 0.01 * (b - a)):
                 x = 0.5 * (a + b)
-            try:
-                new = take(state, t + x, warm)
-            except StepFailure:
-                b, Cb = x, None  # a single step that cannot be taken counts as past
-                continue
-            past, s = self._past(base, new, ref)
-            if past:
-                b, Cb = x, new
+            p = self._probe(state, ref, x, extrapolated)
+            if p["past"]:
+                b, right = x, p
             else:
-                a, Ca = x, new
-                if s is not None:
-                    left.append((x, s))
+                a, left = x, p
+                if p["s"] is not None:
+                    pts.append((x, p["s"]))
         if a == 0.0:
             return None
-        return a, b, Ca, Cb, xtol
+        return a, b, left, right, xtol
 
     def _combine(self, start, fine, coarse, ref):
         """The Richardson combination ``2 fine - coarse`` when the formulation can make it and
