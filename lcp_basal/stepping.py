@@ -338,8 +338,9 @@ class AdaptiveSteps:
                 # a landmark clipped the step: the clip does not shrink the next one
                 tau_next = max(tau_next, tau)
             tau = tau_next
+            # a switch the step was cut at is crossed by the next step; one found right at
+            # the start of a step was crossed by that step already
             allow_switch = just_cut = bool(cut)
-            allow_switch = allow_switch or at_switch > 0
             if landed and new.t in self.breakpoints:
                 self.events.append(Event(new.t, "inclination", new.mode, new.mode))
                 allow_switch = True
