@@ -146,12 +146,18 @@ def plot_step_size(result, path: str | Path, *, max_points: int = MAX_POINTS) ->
         if ev.kind != "inclination":
             ax.annotate(f"{ev.before}→{ev.after}", (x, 0.97), xycoords=("data", "axes fraction"),
                         rotation=90, va="top", ha="right", fontsize=7)
+    # the steps are split to land on the save times: mark them, so that the dips read
+    saves = [p for p in np.asarray(result.profiles.t) if p > 0.0]
+    if saves:
+        ax.plot(saves, np.full(len(saves), 0.02), "|", color="tab:blue", ms=6,
+                transform=ax.get_xaxis_transform(), label="save time (landed on)")
     rtol = result.settings.get("rtol")
     ax.set_xlabel("time t [s] (end of the step)")
     ax.set_ylabel("step size Δt [s]")
     ax.set_title(f"{result.scene.name} — {result.formulation} / {result.solver}: adaptive steps, "
                  f"rtol = {rtol:g}, {dt.size} steps", fontsize=9)
-    ax.legend(fontsize=8, loc="lower right")
+    # upper left: the step sizes grow from the lower left to the upper right
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0.06, 0.99))
     path = Path(path)
     fig.savefig(path, dpi=130)
     plt.close(fig)
