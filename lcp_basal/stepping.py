@@ -87,6 +87,8 @@ SAFETY, GROW_MAX, SHRINK_MIN = 0.9, 4.0, 0.2
 MAX_REJECTIONS = 60
 #: Bisection/secant evaluations allowed to locate one switch.
 MAX_LOCATE = 80
+#: Decades of the first step over which a start in an unexpected mode is retried shorter.
+START_DECADES = 6
 #: The ``after`` of a located switch until the step past it is accepted.
 PENDING = "?"
 
@@ -396,11 +398,16 @@ class AdaptiveSteps:
             self._last_err = (err, step)
         if singular:
             expected = self._start_mode(state, t_new, step)
-            if expected is not None and any(x is not None and x.mode != expected
-                                            for x in (F1, F2, C)):
+            mismatch = expected is not None and any(x is not None and x.mode != expected
+                                                    for x in (F1, F2, C))
+            if mismatch and sum(1 for k in seen if k[1] == "mode") < START_DECADES:
                 # the first step already reached another mode (a floor, say): a switch after
-                # the start, which the clipped error estimate cannot see; the start is shorter
+                # the start, which the clipped error estimate cannot see; the start is shorter.
+                # A mode that persists over START_DECADES decades of the step is the start's
+                # own (the discrete column jumps there at any step, e.g. a brittle bed so
+                # close to fragile that its first step reaches the floor at every dt)
                 self._last_err = (math.inf, step)
+                seen.append((step, "mode"))
                 return self._reject(0.1 * step)
             q = self._start_exponent(form, scene, state, t_new, step, seen)
             if not math.isfinite(err) or err > 1.0:
@@ -466,6 +473,7 @@ class AdaptiveSteps:
     def _start_exponent(form, scene, state, t_new, step, seen) -> float:
         get = getattr(form, "start_exponent", None)
         alpha = get(scene, state, t_new - 0.5 * step) if get is not None else None
+        seen = [k for k in seen if k[1] != "mode"]
         if alpha is None and len(seen) >= 2:
             (t1, e1), (t2, e2) = seen[-2], seen[-1]
             if e1 > 0 and e2 > 0 and t1 != t2:
