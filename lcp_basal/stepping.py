@@ -266,8 +266,8 @@ class AdaptiveSteps:
         eh = abs(fine.h - coarse.h) / (self.atol * self.L
                                        + self.rtol * max(abs(fine.h), abs(coarse.h)))
         uf = np.asarray(fine.u, dtype=float)
-        if coarse.u.shape == uf.shape and np.array_equal(
-                np.asarray(coarse.y) * (fine.h or 1.0), np.asarray(fine.y) * (coarse.h or 1.0)):
+        if coarse.u.shape == uf.shape:
+            # the same nodes: both moving grids in eta = y/h, or one fixed grid in y
             uc = np.asarray(coarse.u, dtype=float)
         elif len(coarse.y) > 1 and coarse.h > 0.0:
             uc = np.interp(fine.y, coarse.y, coarse.u, right=0.0)
