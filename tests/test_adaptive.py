@@ -263,3 +263,21 @@ def test_step_size_collapse_is_a_typed_error(install_plugins):
 def test_max_steps_bounds_an_adaptive_run():
     with pytest.raises(ConvergenceError, match="max_steps = 5"):
         lcp_basal.simulate(STOP, t_end=7.0, rtol=1e-6, cells=20, max_steps=5)
+
+
+def test_cli_runs_adaptively_and_prints_the_events(tmp_path, capsys):
+    from lcp_basal.cli import main
+    rc = main(["run", "parez-stop", "--t-end", "7", "--rtol", "1e-4", "--cells", "30",
+               "--out", str(tmp_path / "a"), "--no-progress"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "switch floor -> detrain" in out and "switch detrain -> rest" in out
+    assert (tmp_path / "a" / "step_size.png").is_file()
+
+
+def test_cli_refuses_a_bad_rtol_with_exit_2(tmp_path, capsys):
+    from lcp_basal.cli import main
+    rc = main(["run", "parez-stop", "--rtol", "2", "--out", str(tmp_path / "b")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "rtol = 2.0 must be a number in [1e-12, 0.5]" in err
+    assert "Traceback" not in err
