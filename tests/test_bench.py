@@ -1,5 +1,5 @@
-"""The benchmark (issue 6): its measuring machinery, the regularized baseline, and a smoke test
-of ``lcp-basal bench --quick``."""
+"""The benchmark (issues 6 and 14): its measuring machinery, the regularized baseline, the
+adaptive work-precision paths, and a smoke test of ``lcp-basal bench --quick``."""
 
 import csv
 import math
@@ -10,10 +10,11 @@ import pytest
 import lcp_basal
 import lcp_basal.capabilities
 from lcp_basal.bench import floor as floor_mod
-from lcp_basal.bench.cases import CASES, event_times, similarity_of
+from lcp_basal.bench.cases import (CASES, cases, event_times, located_event_times, similarity_of,
+                                   values)
 from lcp_basal.bench.profiles import shgeom
 from lcp_basal.bench.scaling import slope
-from lcp_basal.bench.tables import cost_at_error
+from lcp_basal.bench.tables import cost_at_error, observed_order
 
 
 # --------------------------------------------------------------------------------------------
@@ -79,6 +80,88 @@ def test_event_times_of_a_stopping_run_are_inside_their_steps():
     assert res.t[k_d - 1] <= ev["t_d"] <= res.t[k_d]
     assert res.t[k_a - 1] <= ev["t_a"] <= res.t[k_a]
     assert ev["t_d"] == pytest.approx(1.0968, rel=0.03)  # the series value, within a step
+    assert ev["t_a"] == pytest.approx(6.1617, rel=0.01)
+
+
+# --------------------------------------------------------------------------------------------
+# adaptive paths (issue 14)
+
+
+def test_adaptive_cells_keep_the_spatial_error_below_half_the_tolerance():
+    from lcp_basal.bench.sweep import SPATIAL_C, SPATIAL_P, adaptive_cells
+    got = [adaptive_cells(r) for r in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)]
+    assert got == [50, 50, 200, 800, 6400, 25600, 25600]  # the last one capped
+    for rtol in (1e-3, 1e-4, 1e-5, 1e-6, 1e-7):
+        N = adaptive_cells(rtol)
+        assert SPATIAL_C * N ** -SPATIAL_P <= 0.5 * rtol < SPATIAL_C * (N / 2) ** -SPATIAL_P
+    assert adaptive_cells(1e-4, n_max=100) == 100
+
+
+def test_observed_order_is_the_slope_over_the_last_points_above_the_floor():
+    pts = [(c, 3.0 * c ** -2.0) for c in (1.0, 2.0, 4.0, 8.0)]
+    assert observed_order(pts) == pytest.approx(2.0)
+    # a pre-asymptotic first point does not count; points at the reference floor neither
+    pts = [(0.5, 1e-1)] + pts + [(16.0, 1e-9)]
+    assert observed_order(pts, floor=1e-6) == pytest.approx(2.0)
+    assert math.isnan(observed_order(pts[:1]))
+
+
+def test_an_adaptive_run_records_its_rtol_and_its_solves():
+    from lcp_basal.bench.pairs import adaptive_pairs, adaptive_spec
+    from lcp_basal.bench.references import reference
+    from lcp_basal.bench.runner import run
+    assert ("regularized", None) not in adaptive_pairs(
+        lcp_basal.capabilities.expected_pairs(include_solverless=True))
+    case = next(c for c in cases(quick=True) if c.key == "similarity")
+    ref = {"values": {k: v for k, v in reference(case, quick=True)["values"].items()}}
+    rec = run(adaptive_spec("moving_grid", "enumeration", 1e-3), case, 50, 0.1, ref,
+              sweep="adaptive")
+    assert rec.ok and rec.settings == "adaptive" and rec.rtol == 1e-3
+    assert math.isnan(rec.dt) and rec.expected_steps == 0
+    assert rec.solves >= 3 * rec.steps > 0 and rec.step_time.size == rec.solves
+    assert rec.cost_ratio > 1 and 0 < rec.error < 1e-2
+    assert rec.row()["rtol"] == 1e-3 and rec.extra["events"][0]["kind"] == "start"
+
+
+def test_the_quick_adaptive_path_runs_the_rtol_prefix_with_growing_grids():
+    from lcp_basal.bench.references import references
+    from lcp_basal.bench.sweep import Budget, adaptive_paths
+    case_list = tuple(c for c in cases(quick=True) if c.key in ("similarity", "stop"))
+    refs = references(case_list, quick=True)
+    recs = adaptive_paths([("moving_grid", "enumeration"), ("regularized", None)], case_list,
+                          refs, Budget(math.inf, {}), quick=True)
+    assert [(r.case, r.rtol, r.N) for r in recs] == [
+        (c.key, t, n) for c in case_list for t, n in ((1e-2, 50), (1e-3, 50), (1e-4, 200))]
+    assert all(r.ok and r.sweep == "adaptive" and r.settings == "adaptive" for r in recs)
+    sim = [r.error for r in recs if r.case == "similarity"]
+    assert sim[2] < sim[0] < 2e-2
+    # the stop case's t_d and t_a come from the located switches
+    for r in (r for r in recs if r.case == "stop"):
+        switches = [e for e in r.extra["events"] if e["kind"] == "switch"]
+        assert any(e["before"] == "floor" for e in switches)
+        assert any(e["after"] == "rest" for e in switches)
+        assert set(r.error_parts) == {"t_d", "t_a"}
+
+
+def test_the_stop_case_of_an_adaptive_run_reads_the_located_switches():
+    from types import SimpleNamespace
+    from lcp_basal.stepping import Event
+    case = next(c for c in CASES if c.key == "stop")
+    # events, not the steps: the steps alone would put t_d and t_a elsewhere
+    fake = SimpleNamespace(
+        adaptive=True, t=np.array([0.0, 1.0, 1.2, 6.0, 6.3]),
+        mode=np.array(["floor", "floor", "detrain", "detrain", "rest"], dtype=object),
+        events=(Event(0.0, "inclination", "floor", "floor"),
+                Event(1.1, "switch", "floor", "detrain", 1e-3),
+                Event(6.2, "switch", "detrain", "rest", 1e-3)))
+    assert values(case, fake) == {"t_d": 1.1, "t_a": 6.2}
+    fake.events = fake.events[:1]
+    assert all(math.isnan(v) for v in values(case, fake).values())
+    res = lcp_basal.simulate("parez-stop", t_end=7.0, cells=50, rtol=1e-3, save_times=[],
+                             progress=False)
+    ev = located_event_times(res)
+    assert values(case, res) == ev
+    assert ev["t_d"] == pytest.approx(1.0968, rel=0.01)  # the series value
     assert ev["t_a"] == pytest.approx(6.1617, rel=0.01)
 
 
@@ -149,7 +232,8 @@ def test_bench_quick_smoke(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "bench (quick) done" in printed and "fastest exact pair" in printed
     for name in ("runs.csv", "steps.npz", "floors.csv", "costs.csv", "warm.csv", "profiles.csv",
-                 "scaling.csv", "work_precision.csv", "targets.csv", "breakdown.csv",
+                 "scaling.csv", "work_precision.csv", "adaptive.csv", "targets.csv",
+                 "breakdown.csv",
                  "prediction_agreement.csv", "report.md", "summary.json", "profiles.png", "scaling.png"):
         assert (out / name).stat().st_size > 0, name
     for case in CASES:
@@ -165,15 +249,30 @@ def test_bench_quick_smoke(tmp_path, capsys):
     assert {r["case"] for r in ref} == {c.key for c in CASES}
     assert all(r["ok"] == "True" and 0 < float(r["error"]) < 0.5 and float(r["cost_ratio"]) > 1
                for r in ref)
+    # its adaptive path on every case: labelled, carrying rtol (the quick prefix, as far as the
+    # budget let it go: a point that did not complete was capped or skipped)
+    ad = [r for r in rows if r["formulation"] == "moving_grid" and r["solver"] == "enumeration"
+          and r["sweep"] == "adaptive"]
+    assert {r["case"] for r in ad if r["ok"] == "True"} == {c.key for c in CASES}
+    assert {float(r["rtol"]) for r in ad} <= {1e-2, 1e-3, 1e-4}
+    assert all(r["settings"] == "adaptive" and r["dt"] == "nan" for r in ad)
+    assert all(int(r["solves"]) >= 3 * int(r["steps"]) for r in ad if r["ok"] == "True")
+    assert all(r["message"].startswith(("capped", "skipped")) for r in ad if r["ok"] != "True")
+    assert all(r["rtol"] == "" for r in ref)
+    with (out / "work_precision.csv").open() as fh:
+        wp = list(csv.DictReader(fh))
+    row = next(r for r in wp if r["case"] == "similarity" and r["steps"] == "adaptive"
+               and r["pair"] == "moving_grid/enumeration")
+    assert int(row["points"]) >= 1 and float(row["best error"]) < 2e-2
     with (out / "profiles.csv").open() as fh:
         prof = list(csv.DictReader(fh))
     assert {p["level"] for p in prof} == {"low", "mid", "high"}
     assert all(0.0 <= float(p["success_rate"]) <= 100.0 for p in prof)
     report = (out / "report.md").read_text()
-    for section in ("## Floors", "## Targets (issue 6)", "## Cost per step at N = 200",
+    for section in ("## Floors", "## Targets (issues 6 and 14)", "## Cost per step at N = 200",
                     "## Warm starts", "## Performance profiles", "## Scaling",
                     "## Work precision", "## Where a step's time goes",
-                    "### The predicted start of `enumeration`"):
+                    "### The predicted start of `enumeration`", "## Adaptive paths (issue 14)"):
         assert section in report
 
 

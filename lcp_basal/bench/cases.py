@@ -22,7 +22,11 @@ Event times of the stopping case are read from a run as follows: ``t_d`` is the 
 basal shear rate extrapolated linearly from the last two floor-bound steps, kept inside the step
 that first detrains; ``t_a`` is the zero of the surface velocity (which falls almost linearly to
 the arrest) extrapolated from the last two flowing steps, kept inside the step that first comes
-to rest.
+to rest. That is the reading for fixed steps. An adaptive run (``simulate(..., rtol=...)``)
+locates its switches in time and lists them in ``Result.events``; its ``t_d`` and ``t_a`` are
+read from there (:func:`located_event_times`): ``t_d`` is the first located switch out of the
+floor-bound mode after which the column detrains, ``t_a`` the first located switch into rest
+(from detrainment).
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["Case", "CASES", "cases", "keys", "values", "exact_values", "relative_error",
-           "event_times", "similarity_of", "series_of",
+           "event_times", "located_event_times", "similarity_of", "series_of",
            "stopping_of"]
 
 
@@ -182,6 +186,32 @@ def event_times(result) -> dict:
     return out
 
 
+def located_event_times(result) -> dict:
+    """``{"t_d": ..., "t_a": ...}`` of an adaptive stopping run, from its located switches
+    (``Result.events``) [s]; NaN when the event is not listed.
+
+    ``t_d`` is the first ``switch`` event out of ``floor`` whose next recorded step detrains
+    (``after`` is not relied on: the next step's mode says where the column went); ``t_a`` the
+    first ``switch`` event into ``rest`` from a flowing mode.
+    """
+    t, mode = np.asarray(result.t, dtype=float), np.asarray(result.mode)
+    out = {"t_d": math.nan, "t_a": math.nan}
+
+    def next_mode(te):
+        k = int(np.searchsorted(t, te, side="right"))
+        return mode[k] if k < mode.size else None
+
+    for e in result.events:
+        if e.kind != "switch":
+            continue
+        if math.isnan(out["t_d"]) and e.before == "floor" and (
+                e.after == "detrain" or next_mode(e.t) == "detrain"):
+            out["t_d"] = float(e.t)
+        if math.isnan(out["t_a"]) and e.after == "rest" and e.before != "rest":
+            out["t_a"] = float(e.t)
+    return out
+
+
 def keys(case: Case) -> list:
     """Names of the compared values: ``["h@10", "surface_velocity@10"]`` or ``["t_d", "t_a"]``."""
     if case.quantities == ("t_d", "t_a"):
@@ -190,8 +220,12 @@ def keys(case: Case) -> list:
 
 
 def values(case: Case, result) -> dict:
-    """The compared values of a run, by :func:`keys`."""
+    """The compared values of a run, by :func:`keys` (the stopping case's event times from
+    the steps, :func:`event_times`, or for an adaptive run from its located switches,
+    :func:`located_event_times`)."""
     if case.quantities == ("t_d", "t_a"):
+        if getattr(result, "adaptive", False):
+            return located_event_times(result)
         return event_times(result)
     return {f"{q}@{t:g}": result.at(q, t) for q in case.quantities for t in case.times}
 

@@ -11,9 +11,14 @@ added there), plus the ``regularized`` baseline (which takes its own steps with 
     natural-map residual, :mod:`lcp_basal.verdict`) a step must reach to count as a success, and
     each solver's tolerances are set to it (:data:`LEVEL_OPTIONS`).
 
+``adaptive``
+    the solver's defaults with error-controlled adaptive steps (``simulate(..., rtol=...)``,
+    :mod:`lcp_basal.stepping`); the tolerance is the spec's ``rtol`` (:func:`adaptive_spec`).
+
 The ``regularized`` baseline has no per-step residual; its accuracy knobs are the grid, the
 regularisation and the integrator tolerance, refined together along the sweep
-(:data:`REGULARIZED_PATH`).
+(:data:`REGULARIZED_PATH`). It takes its own steps (``solve_ivp``, BDF) and refuses ``rtol``,
+so it has no adaptive path: its path is the comparison for both kinds.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 __all__ = ["Spec", "LEVELS", "LEVEL_OPTIONS", "REGULARIZED_PATH", "pairs", "level_spec",
-           "baseline_spec"]
+           "baseline_spec", "adaptive_spec", "adaptive_pairs"]
 
 #: Accuracy levels (the verdict tolerance a step must meet: lcp_basal.verdict).
 LEVELS = {"low": 1e-3, "mid": 1e-6, "high": 1e-9}
@@ -58,8 +63,12 @@ LEVEL_OPTIONS = {"enumeration": _enumeration, "lemke": _lemke, "casadi_newton": 
                  "osqp": _osqp, "cvxpy": _cvxpy, "josephy": _josephy}
 
 #: The baseline's joint refinement (epsilon, rtol = atol) along the sweep: the k-th point of a
-#: work-precision path (whose k-th grid it shares) uses the k-th entry.
-REGULARIZED_PATH = ((1e-3, 1e-4), (1e-4, 1e-5), (1e-5, 1e-6), (1e-6, 1e-7), (1e-7, 1e-8))
+#: work-precision path (whose k-th grid it shares) uses the k-th entry. The sixth is the
+#: baseline's own extra point (:data:`lcp_basal.bench.sweep.BASELINE_EXTRA`), so that the
+#: adaptive paths, which go below 1e-4, have a comparison there (series: 1.5e-4 at the fifth
+#: point, 3.0e-5 at the sixth, measured).
+REGULARIZED_PATH = ((1e-3, 1e-4), (1e-4, 1e-5), (1e-5, 1e-6), (1e-6, 1e-7), (1e-7, 1e-8),
+                    (1e-8, 1e-9))
 
 
 @dataclass(frozen=True)
@@ -80,6 +89,9 @@ class Spec:
     variant : str
         ``""``, or how the formulation is wrapped: ``cold`` (no hints from the previous step),
         ``warm-prev`` (the previous step's solution as the starting point).
+    rtol : float or None
+        ``None``: fixed steps ``dt``; else the run takes error-controlled adaptive steps with
+        this tolerance (``atol = rtol``, the default of :func:`lcp_basal.simulate`).
     """
 
     formulation: str
@@ -89,6 +101,7 @@ class Spec:
     solver_options: dict = field(default_factory=dict, hash=False, compare=False)
     formulation_options: dict = field(default_factory=dict, hash=False, compare=False)
     variant: str = ""
+    rtol: float | None = None
 
     @property
     def pair(self) -> str:
@@ -97,8 +110,15 @@ class Spec:
 
     @property
     def label(self) -> str:
-        """``formulation/solver [settings]``."""
+        """``formulation/solver [settings]`` (``[adaptive rtol=...]`` for adaptive steps)."""
+        if self.adaptive:
+            return f"{self.pair} [{self.settings} rtol={self.rtol:g}]"
         return f"{self.pair} [{self.settings}]"
+
+    @property
+    def adaptive(self) -> bool:
+        """True for a run with error-controlled adaptive steps."""
+        return self.rtol is not None
 
     @property
     def baseline(self) -> bool:
@@ -136,3 +156,23 @@ def baseline_spec(k: int) -> Spec:
     eps, tol = REGULARIZED_PATH[min(k, len(REGULARIZED_PATH) - 1)]
     return Spec("regularized", "solve_ivp", f"eps={eps:g}, rtol={tol:g}", None, {},
                 {"epsilon": eps, "rtol": tol, "atol": tol})
+
+
+def adaptive_spec(formulation: str, solver: str, rtol: float) -> Spec:
+    """The spec of a pair at default solver settings with adaptive steps of tolerance ``rtol``."""
+    return Spec(formulation, solver, "adaptive", None, {}, {}, "", float(rtol))
+
+
+def adaptive_pairs(pair_list) -> list:
+    """The pairs of ``pair_list`` whose formulation takes adaptive steps (it poses its steps to
+    a solver and does not refuse ``rtol``: every ``moving_grid``, ``moving_grid_linear`` and
+    ``fixed_grid`` pair; not ``regularized``)."""
+    from lcp_basal import registry
+    out = []
+    for f, s in pair_list:
+        if s is None:
+            continue
+        cls = registry.load(registry.FORMULATION_GROUP, f)
+        if getattr(cls, "poses", ()) and not getattr(cls, "adaptive_unsupported", ""):
+            out.append((f, s))
+    return out

@@ -1,7 +1,9 @@
 """The benchmark's figures: work-precision diagrams, performance profiles, scaling.
 
 Colours name the solver, markers the formulation, in every figure; the ``regularized``
-baseline is black stars. PNGs at 100 dpi.
+baseline is black stars. In the work-precision diagrams a fixed-step path is a solid line with
+filled markers, an adaptive path (error-controlled steps, ``rtol = 1e-2 ...``) a dashed line
+with open markers. PNGs at 100 dpi.
 """
 
 from __future__ import annotations
@@ -12,12 +14,20 @@ from pathlib import Path
 __all__ = ["work_precision_figure", "profiles_figure", "scaling_figure", "style"]
 
 _SOLVER_COLORS = {"enumeration": "tab:blue", "lemke": "tab:orange", "casadi_newton": "tab:green",
-                  "osqp": "tab:red", "cvxpy": "tab:purple", "solve_ivp": "black"}
+                  "osqp": "tab:red", "cvxpy": "tab:purple", "josephy": "tab:brown",
+                  "solve_ivp": "black"}
 _FORM_MARKERS = {"moving_grid": "o", "moving_grid_linear": "s", "fixed_grid": "D",
                  "regularized": "*"}
 _DPI = 100
-#: Pairs whose path points are labelled with N (every path has the same (N, dt) sequence).
+#: Pairs whose path points are labelled with N (every path has the same (N, dt) sequence),
+#: or for their adaptive path with rtol (every adaptive path has the same rtol sequence).
 _ANNOTATED = ("moving_grid/enumeration", "regularized/solve_ivp")
+
+
+def _tol(x: float) -> str:
+    """``1e-4`` for 0.0001."""
+    m, _, e = f"{x:.0e}".partition("e")
+    return f"{m}e{int(e)}"
 
 
 def _log_axes(ax):
@@ -49,32 +59,53 @@ def _positive(v):
 
 
 def work_precision_figure(records, case, reference: dict, path: Path) -> Path:
-    """Error versus CPU time for one case: the default-settings refinement paths (left) and the
-    accuracy levels at fixed ``(N, dt)`` (right)."""
+    """Error versus CPU time for one case: the default-settings refinement paths, fixed-step
+    and adaptive (left), and the accuracy levels at fixed ``(N, dt)`` (right; left out when no
+    level runs were made)."""
     plt = _plt()
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12.5, 5.2), sharey=True,
-                                   gridspec_kw={"width_ratios": [1.35, 1]})
     recs = [r for r in records if r.case == case.key]
-    pairs = sorted({r.pair for r in recs if r.sweep in ("path", "level")})
-    failed = []
+    with_levels = any(r.sweep == "level" for r in recs)
+    if with_levels:
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12.5, 5.2), sharey=True,
+                                       gridspec_kw={"width_ratios": [1.35, 1]})
+        axes = (ax1, ax2)
+    else:
+        fig, ax1 = plt.subplots(1, 1, figsize=(8.6, 5.4))
+        ax2, axes = None, (ax1,)
+    pairs = sorted({r.pair for r in recs if r.sweep in ("path", "level", "adaptive")})
+    failed, shown = {}, []
     for pair in pairs:
         st = style(pair)
         line = sorted((r for r in recs if r.pair == pair and r.sweep == "path"),
                       key=lambda r: r.N)
         good = [r for r in line if r.ok]
         if good:
-            ax1.plot([r.cpu_time for r in good], [_positive(r.error) for r in good], "-",
-                     label=pair, **st)
+            ax1.plot([r.cpu_time for r in good], [_positive(r.error) for r in good], "-", **st)
             if pair in _ANNOTATED:
                 for r in good:
                     ax1.annotate(f"N={r.N}", (r.cpu_time, _positive(r.error)), fontsize=6.5,
                                  color=st["color"], xytext=(4, 3), textcoords="offset points")
         if any(not r.ok for r in line):
-            failed.append(pair)
+            failed.setdefault(pair, []).append("f")
+        aline = sorted((r for r in recs if r.pair == pair and r.sweep == "adaptive"),
+                       key=lambda r: -r.rtol)
+        agood = [r for r in aline if r.ok]
+        if agood:
+            ax1.plot([r.cpu_time for r in agood], [_positive(r.error) for r in agood], "--",
+                     markerfacecolor="none", lw=1.2, **st)
+            if pair in _ANNOTATED:
+                for r in agood:
+                    ax1.annotate(_tol(r.rtol), (r.cpu_time, _positive(r.error)),
+                                 fontsize=6.5, color=st["color"], xytext=(4, -9),
+                                 textcoords="offset points", style="italic")
+        if any(not r.ok for r in aline):
+            failed.setdefault(pair, []).append("a")
         lev = [r for r in recs if r.pair == pair and r.sweep == "level" and r.ok]
         order = {"low": 0, "mid": 1, "high": 2}
         lev.sort(key=lambda r: order.get(r.settings, 3))
-        if lev:
+        if good or agood or lev:
+            shown.append(pair)
+        if lev and ax2 is not None:
             ax2.plot([r.cpu_time for r in lev], [_positive(r.error) for r in lev], ":",
                      **st)
             for r in lev:
@@ -85,8 +116,9 @@ def work_precision_figure(records, case, reference: dict, path: Path) -> Path:
     vals = reference.get("values", {})
     rel_unc = max((u / abs(vals[k]) for k, u in reference.get("uncertainty", {}).items()
                    if vals.get(k)), default=0.0) if unc > 0 else 0.0
-    for ax in (ax1, ax2):
+    for ax in axes:
         _log_axes(ax)
+        ax.margins(x=0.08)  # room for the point labels at the ends
         ax.set_xlabel("CPU time of the run [s]")
         if rel_unc > 0:
             ax.axhline(rel_unc, color="gray", ls="--", lw=1)
@@ -94,20 +126,37 @@ def work_precision_figure(records, case, reference: dict, path: Path) -> Path:
         ax1.text(0.01, rel_unc, " reference uncertainty", transform=ax1.get_yaxis_transform(),
                  fontsize=7, color="gray", va="bottom")
     ax1.set_ylabel("relative error [-]")
-    ax1.set_title("default settings, (N, dt) refined together:\n(50, 2 dt0), (100, dt0), "
-                  f"(200, dt0/2), ... with dt0 = {case.dt0:g} s", fontsize=9)
-    N_lev = sorted({r.N for r in recs if r.sweep == "level"})
-    dt_lev = sorted({r.dt for r in recs if r.sweep == "level"})
-    ax2.set_title(f"accuracy levels L/M/H = 1e-3/1e-6/1e-9\nat N = "
-                  f"{','.join(map(str, N_lev))}, dt = {','.join(f'{d:g}' for d in dt_lev)} s",
-                  fontsize=9)
+    title = ("default settings; solid, filled: fixed steps, (N, dt) = (50, 2 dt0), (100, dt0), "
+             f"(200, dt0/2), ..., dt0 = {case.dt0:g} s")
+    ad = sorted({(r.rtol, r.N) for r in recs if r.sweep == "adaptive"}, reverse=True)
+    if ad:
+        Ns = sorted({n for _, n in ad})
+        title += ("\ndashed, open: adaptive steps at rtol = "
+                  f"{_tol(ad[0][0])} ... {_tol(ad[-1][0])} (labels), N = "
+                  + (f"{Ns[0]} ... {Ns[-1]} growing with 1/rtol" if len(Ns) > 1 else str(Ns[0])))
+    ax1.set_title(title, fontsize=8.5)
+    if ax2 is not None:
+        N_lev = sorted({r.N for r in recs if r.sweep == "level"})
+        dt_lev = sorted({r.dt for r in recs if r.sweep == "level"})
+        ax2.set_title(f"accuracy levels L/M/H = 1e-3/1e-6/1e-9\nat N = "
+                      f"{','.join(map(str, N_lev))}, dt = "
+                      f"{','.join(f'{d:g}' for d in dt_lev)} s", fontsize=9)
     fig.suptitle(case.heading, fontsize=11)
-    handles, labels = ax1.get_legend_handles_labels()
-    labels = [lab + (" *" if lab in failed else "") for lab in labels]
-    fig.tight_layout(rect=(0, 0, 0.79, 0.95))
-    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(0.795, 0.5), fontsize=7.5,
-               frameon=False, title="* a finer run failed or was capped" if failed else None,
-               title_fontsize=7)
+    # one legend entry per pair (its colour and marker), and one per line style
+    from matplotlib.lines import Line2D
+    handles = [Line2D([], [], ls="-", **style(p)) for p in shown]
+    labels = [p + (f" ({', '.join(k + '*' for k in failed[p])})" if p in failed else "")
+              for p in shown]
+    if any(r.sweep == "adaptive" for r in recs):
+        handles += [Line2D([], [], color="gray", ls="-", marker="o"),
+                    Line2D([], [], color="gray", ls="--", marker="o", markerfacecolor="none")]
+        labels += ["fixed steps (path)", "adaptive steps (rtol)"]
+    note = ("f* / a*: the fixed / adaptive path ended\nat a failed or capped run"
+            if failed else None)
+    right = 0.79 if ax2 is not None else 0.69
+    fig.tight_layout(rect=(0, 0, right, 0.95))
+    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(right + 0.005, 0.5),
+               fontsize=7.5, frameon=False, title=note, title_fontsize=7)
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)
     return Path(path)

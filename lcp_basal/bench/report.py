@@ -17,7 +17,7 @@ def markdown(s: dict) -> str:
     """The report of a :func:`lcp_basal.bench.suite.run` summary."""
     m = s["machine"]
     keys = [k for k in ("similarity", "series", "stop", "trento", "columbia")
-            if any(k in r for r in s["costs"])]
+            if any(k in r for r in s["costs"]) or k in s.get("references", {})]
     out = [f"# lcp_basal benchmark ({'quick' if s['quick'] else 'full'} run)", "",
            f"Date {m.get('date')}; {m.get('Model name', '?')}, {m.get('CPU(s)', m.get('cpus'))} "
            f"CPUs ({m.get('Hypervisor vendor', 'no')} hypervisor), load average at the start "
@@ -34,7 +34,7 @@ def markdown(s: dict) -> str:
         ["N", "floor at start [us]", "IQR [us]", "floor at end [us]", "drift"],
         [[f["N"], f["start_us"], f["start_iqr_us"], f["end_us"], f["drift"]]
          for f in s["floors"]]), ""]
-    out += ["## Targets (issue 6)", "", md_table(
+    out += ["## Targets (issues 6 and 14)", "", md_table(
         ["target", "pair", "value", "met"],
         [[t["target"], t["pair"], t["value"], "yes" if t["met"] else "no"]
          for t in s["targets"]]), ""]
@@ -91,7 +91,15 @@ def markdown(s: dict) -> str:
             md_table(cols, _rows(s["scaling"], cols)), "", "![scaling](scaling.png)", ""]
     wp = s["work_precision"]
     cols = [c for c in (wp[0] if wp else {}) if c != "case"]
-    out += ["## Work precision", ""]
+    out += ["## Work precision", "",
+            "Per case and pair, for each path: `steps` = `fixed` (the (N, dt) path), "
+            "`adaptive` (error-controlled steps, rtol = 1e-2 ... with N from rtol, "
+            "`lcp_basal.bench.sweep.adaptive_cells`) or `own (BDF)` (the baseline). CPU time "
+            "of the whole run; `baseline/pair`: the baseline's CPU time at the same error over "
+            "the pair's (interpolated log-log along each path). `order (cpu)`: p in "
+            "error ~ cpu^-p, the least-squares slope over the path's last three points above "
+            "10x the reference's uncertainty; `order (solves)`: the same against the "
+            "formulation steps taken (the time order).", ""]
     for k in keys:
         ref = s["references"].get(k, {})
         src = ", ".join(f"{q} = {v:.7g} ({ref['source'].get(q)}, +-{ref['uncertainty'][q]:.2g})"
@@ -102,6 +110,15 @@ def markdown(s: dict) -> str:
         out += [f"### {k}", "", f"Reference: {src}.", "",
                 md_table(cols, _rows([r for r in wp if r["case"] == k], cols)), "",
                 f"![{k}](wp_{k}.png)", ""]
+    ad = s.get("adaptive", [])
+    if ad:
+        cols = list(ad[0])
+        out += ["## Adaptive paths (issue 14)", "",
+                "Every point: `steps` accepted steps, `solves` the formulation steps taken "
+                "(three per accepted step with step doubling, plus rejected tries and the "
+                "location of switches), `solve/floor` the median cost of one of them in "
+                "floors. The stop case's t_d and t_a are read from the located switches "
+                "(`Result.events`).", "", md_table(cols, _rows(ad, cols)), ""]
     if s["refused"]:
         out += ["## Pairs refused", "", md_table(["pair", "reason"],
                                                  [[r["pair"], r["reason"]] for r in s["refused"]]),

@@ -7,6 +7,16 @@ the process CPU time and wall time of the whole run, and per-step arrays: step w
 natural-map residual. Runs that fail (a solver failure, an exception, the time budget) are
 recorded with ``ok = False`` and the reason; the steps they did not reach count as failures in
 the performance profiles.
+
+A spec with ``rtol`` (:func:`lcp_basal.bench.pairs.adaptive_spec`) runs the same
+:func:`lcp_basal.simulate` call with ``rtol=`` and no ``dt`` (error-controlled adaptive steps,
+:mod:`lcp_basal.stepping`; the largest step is then ``t_end``); its record has ``rtol`` set,
+``dt`` NaN, ``steps`` the accepted steps and ``solves`` every step of the formulation the run
+took (each accepted step takes at least three: the whole step and two halves; rejected tries
+and the location of switches count too). Its ``step_time`` array then has one entry per
+formulation step, and ``cost_ratio`` is the median of those over the floor: the same unit as a
+fixed step's, so the two compare per formulation step. The run's ``cpu_time`` (the
+work-precision diagrams' cost) is measured the same way for both.
 """
 
 from __future__ import annotations
@@ -32,6 +42,8 @@ class Record:
     ``cost_ratio`` is the median step wall time over the steps posed to a solver (all steps
     for the baseline) divided by the gtsv floor of size ``N``, measured in the same process
     just before the run (``floor``, so that a drift of the machine's load between runs cancels).
+    ``rtol`` is the tolerance of an adaptive run (``None``: fixed steps ``dt``), ``solves`` the
+    formulation steps the run took (for fixed steps: ``steps``; re-poses not counted).
     """
 
     case: str
@@ -62,6 +74,8 @@ class Record:
     rejected: int = 0
     warnings: int = 0
     level: float | None = None
+    rtol: float | None = None
+    solves: int = 0
     extra: dict = field(default_factory=dict)
     # per-step arrays (not written to the CSV table)
     step_time: np.ndarray = field(default=None, repr=False)
@@ -74,19 +88,28 @@ class Record:
     def pair(self) -> str:
         return f"{self.formulation}/{self.solver}"
 
+    @property
+    def adaptive(self) -> bool:
+        """True for a run with error-controlled adaptive steps."""
+        return self.rtol is not None
+
     def row(self) -> dict:
         """The scalar fields, for the CSV table."""
         skip = {"step_time", "solver_time", "residual", "status", "posed", "error_parts",
                 "extra"}
         out = {k: v for k, v in self.__dict__.items() if k not in skip}
         out["level"] = "" if self.level is None else self.level
+        out["rtol"] = "" if self.rtol is None else self.rtol
         out.update({f"err[{k}]": v for k, v in self.error_parts.items()})
         return out
 
 
 def expected_steps(case: Case, dt: float) -> int:
-    """Number of steps of a run of ``case`` with step ``dt`` (landmarks included)."""
+    """Number of steps of a run of ``case`` with step ``dt`` (landmarks included); 0 for an
+    adaptive run (``dt`` NaN), whose steps are not known in advance."""
     from lcp_basal.simulate import time_grid
+    if not math.isfinite(dt):
+        return 0
     scene = case.get_scene()
     marks = tuple(scene.protocol.breakpoints()) + tuple(case.times)
     return len(time_grid(case.t_end, dt, marks)) - 1
@@ -104,14 +127,19 @@ def run(spec: Spec, case: Case, N: int, dt: float, reference: dict, *, budget: f
         sweep: str = "") -> Record:
     """Run ``spec`` on ``case`` with ``N`` cells and step ``dt``, compare with ``reference``
     (:func:`lcp_basal.bench.references.reference`), and measure it. ``budget`` [s] caps the
-    wall time of the run."""
+    wall time of the run. An adaptive spec (``spec.rtol``) ignores ``dt`` (module docstring)."""
     from lcp_basal import simulate
     from lcp_basal.errors import ConvergenceError
     from .floor import measure_floor
     # right before the run: the machine's load drifts
     fl = measure_floor(N, repeats=15 if N < 10_000 else 31).median
+    adaptive = spec.rtol is not None
+    if adaptive:
+        dt = math.nan
     rec = Record(case.key, spec.formulation, spec.solver, spec.settings, N, dt, sweep,
-                 level=spec.level, floor=fl, expected_steps=expected_steps(case, dt))
+                 level=spec.level, floor=fl, expected_steps=expected_steps(case, dt),
+                 rtol=spec.rtol)
+    steps_kw = {"rtol": spec.rtol} if adaptive else {"dt": dt}
     deadline = None if budget is None else time.perf_counter() + budget
     form, solver = _classes(spec, deadline, spec.variant)
     result, failure = None, ""
@@ -119,10 +147,10 @@ def run(spec: Spec, case: Case, N: int, dt: float, reference: dict, *, budget: f
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            result = simulate(case.get_scene(), form, solver, t_end=case.t_end, dt=dt, cells=N,
+            result = simulate(case.get_scene(), form, solver, t_end=case.t_end, cells=N,
                               save_times=case.times, solver_options=spec.solver_options,
                               formulation_options=spec.formulation_options, progress=False,
-                              throw=True)
+                              throw=True, **steps_kw)
         except ConvergenceError as exc:
             # a failed step: keep the partial result, and count a verdict's rejection
             failure = str(exc)
@@ -141,23 +169,27 @@ def run(spec: Spec, case: Case, N: int, dt: float, reference: dict, *, budget: f
     posed = np.asarray(form.solver_steps, dtype=bool)
     if result is not None:
         n = result.status.size
-        times, posed = times[:n], posed[:n]
         rec.steps = n
         rec.status = np.asarray(result.status)
         rec.residual = np.asarray(result.residual, dtype=float)
         rec.solver_time = np.asarray(result.setup_time + result.solve_time, dtype=float)
-        rec.step_time, rec.posed = times, posed
-        use = posed if (posed.any() and not spec.baseline) else np.ones(n, dtype=bool)
-        if use.any() and times.size == n:
-            rec.step_time_median = float(np.median(times[use]))
-            rec.cost_ratio = rec.step_time_median / fl
-            rec.solve_ratio = float(np.median(result.solve_time[use])) / fl
-            rec.setup_ratio = float(np.median(result.setup_time[use])) / fl
-            rec.iterations_median = float(np.median(result.iterations[use]))
-            rec.iterations_mean = float(np.mean(result.iterations[use]))
-        rec.solver_steps = int(posed.sum())
-        if rec.residual.size and posed.any():
-            rec.max_residual = float(np.nanmax(rec.residual[posed]))
+        if adaptive:
+            _adaptive_stats(rec, result, times, posed, fl)
+        else:
+            times, posed = times[:n], posed[:n]
+            rec.solves = n
+            rec.step_time, rec.posed = times, posed
+            use = posed if (posed.any() and not spec.baseline) else np.ones(n, dtype=bool)
+            if use.any() and times.size == n:
+                rec.step_time_median = float(np.median(times[use]))
+                rec.cost_ratio = rec.step_time_median / fl
+                rec.solve_ratio = float(np.median(result.solve_time[use])) / fl
+                rec.setup_ratio = float(np.median(result.setup_time[use])) / fl
+                rec.iterations_median = float(np.median(result.iterations[use]))
+                rec.iterations_mean = float(np.mean(result.iterations[use]))
+            rec.solver_steps = int(posed.sum())
+            if rec.residual.size and posed.any():
+                rec.max_residual = float(np.nanmax(rec.residual[posed]))
         if spec.baseline:
             rec.extra = dict(form.counters)
         ok = result.success and not failure and not rec.rejected
@@ -172,4 +204,25 @@ def run(spec: Spec, case: Case, N: int, dt: float, reference: dict, *, budget: f
                                f"the run: {got}")
     else:
         rec.message = failure
+        rec.solves = int(times.size) if adaptive else 0
     return rec
+
+
+def _adaptive_stats(rec: Record, result, times, posed, floor: float) -> None:
+    """The per-step statistics of an adaptive run: ``times``, ``posed`` have one entry per
+    formulation step taken, the result's arrays one per accepted step (each summing its
+    solves)."""
+    rec.solves = int(times.size)
+    rec.step_time, rec.posed = times, posed
+    rec.solver_steps = int(posed.sum())
+    use = posed if posed.any() else np.ones(times.size, dtype=bool)
+    if use.any():
+        rec.step_time_median = float(np.median(times[use]))
+        rec.cost_ratio = rec.step_time_median / floor
+    solved = np.asarray(result.solves) > 0
+    if solved.any():
+        rec.max_residual = float(np.nanmax(rec.residual[solved]))
+        # per accepted step: all the solves it took
+        rec.iterations_median = float(np.median(result.iterations[solved]))
+        rec.iterations_mean = float(np.mean(result.iterations[solved]))
+    rec.extra = {"events": [e.to_dict() for e in result.events], "accepted_steps": rec.steps}

@@ -2,8 +2,9 @@
 
 Order of work: the gtsv floors of every size used; the pairs that work (probed on a real step);
 the reference values; the accuracy-level runs (the performance profiles' steps), the repeated
-cost runs at ``N = 200``, the warm-start variants, the work-precision paths, the scaling runs,
-the breakdown of a step's time (:mod:`lcp_basal.bench.breakdown`) and the study of
+cost runs at ``N = 200``, the warm-start variants, the work-precision paths, the adaptive
+work-precision paths (issue 14: ``rtol = 1e-2 ... 1e-8``, quick ``1e-2 ... 1e-4``), the
+scaling runs, the breakdown of a step's time (:mod:`lcp_basal.bench.breakdown`) and the study of
 ``enumeration``'s predicted start (:mod:`lcp_basal.bench.prediction`); the floors once more (their
 drift over the run says how much the machine's load moved); then the files:
 
@@ -15,8 +16,10 @@ drift over the run says how much the machine's load moved); then the files:
 ``warm.csv``           warm-start variants against the defaults
 ``profiles.csv``       success rates and shifted geometric means per accuracy level
 ``scaling.csv``        cost versus N and the fitted slopes
-``work_precision.csv`` best error, CPU time to reach 1e-2/1e-3/1e-4, ratio to the baseline
-``targets.csv``        the targets of issue 6, met or missed
+``work_precision.csv`` best error, CPU time to reach 1e-2/1e-3/1e-4, ratio to the baseline,
+                       observed orders; fixed-step and adaptive paths (column ``steps``)
+``adaptive.csv``       every point of the adaptive paths (rtol, N, error, steps, solves)
+``targets.csv``        the targets of issues 6 and 14, met or missed
 ``breakdown.csv``      where a step's time goes (pose, solver, residual check, read, loop)
 ``prediction_*.csv``   ``enumeration`` with and without its predicted start
                        (:mod:`lcp_basal.bench.prediction`): agreement and breakdown
@@ -24,6 +27,11 @@ drift over the run says how much the machine's load moved); then the files:
 ``wp_<case>.png``      work-precision diagram per case
 ``profiles.png``       Dolan--More performance profiles, ``scaling.png`` cost versus N
 =====================  ============================================================
+
+A subset can be run from Python (the command runs everything): ``run(out, cases=("similarity",
+"series"), pairs=[("moving_grid", "enumeration")], sweeps=("path", "adaptive"))`` runs only
+those cases, pairs (the baseline is always in the paths) and sweeps (of :data:`SWEEPS`); the
+tables of the sweeps not run are empty and their figures are not drawn.
 """
 
 from __future__ import annotations
@@ -42,25 +50,31 @@ import numpy as np
 from . import floor as floor_mod
 from . import plots, profiles, tables
 from .breakdown import breakdown
-from .cases import cases
+from .cases import cases as all_cases
 from .prediction import study
-from .pairs import LEVELS, pairs
+from .pairs import LEVELS
+from .pairs import pairs as benchmarked_pairs
 from .references import references
 from .report import markdown
 from .scaling import QUICK_SIZES, SIZES, scaling
-from .sweep import Budget, cost_runs, levels, warm_variants, work_precision
+from .sweep import Budget, adaptive_paths, cost_runs, levels, warm_variants, work_precision
 
-__all__ = ["run", "QUICK", "FULL"]
+__all__ = ["run", "QUICK", "FULL", "SWEEPS"]
 
 log = logging.getLogger(__name__)
 
 #: Budgets [s] and repeats of the two modes.
+#: ``case_budgets``: per pair and case (the adaptive sweep), on top of the pair's total.
 QUICK = {"run_budget": 1.0, "pair_budgets": {"level": 1.2, "cost": 0.6, "warm": 0.3,
-                                          "path": 1.0},
+                                          "path": 1.0, "adaptive": 1.0},
+         "case_budgets": {"adaptive": 0.6},
          "repeats": 1, "scaling_budget": 1.0, "max_step": 0.1}
 FULL = {"run_budget": 60.0, "pair_budgets": {"level": 90.0, "cost": 60.0, "warm": 40.0,
-                                             "path": 120.0},
+                                             "path": 120.0, "adaptive": 150.0},
+        "case_budgets": {"adaptive": 60.0},
         "repeats": 3, "scaling_budget": 30.0, "max_step": 2.0}
+#: The parts of a run, in order.
+SWEEPS = ("level", "cost", "warm", "path", "adaptive", "scaling", "breakdown", "prediction")
 TAUS = np.logspace(0, 3, 61)
 #: Pairs whose step time is split up in quick mode (all of them in a full run).
 QUICK_BREAKDOWN = (("moving_grid", "enumeration"), ("moving_grid_linear", "osqp"))
@@ -101,10 +115,18 @@ def machine() -> dict:
     return info
 
 
-def run(out="lcp-basal-bench", quick: bool = False, progress=None) -> dict:
-    """Run the benchmark and write its files into ``out``; returns the summary (tables)."""
+def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None, pairs=None,
+        sweeps=None) -> dict:
+    """Run the benchmark and write its files into ``out``; returns the summary (tables).
+
+    ``cases`` (keys), ``pairs`` (``(formulation, solver)``) and ``sweeps`` (of :data:`SWEEPS`)
+    restrict the run to a subset (module docstring); ``None``: everything."""
     t_start = time.perf_counter()
     cfg = QUICK if quick else FULL
+    sweeps = tuple(SWEEPS if sweeps is None else sweeps)
+    unknown = sorted(set(sweeps) - set(SWEEPS))
+    if unknown:
+        raise ValueError(f"unknown sweeps {unknown}; valid: {', '.join(SWEEPS)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     say = progress or (lambda msg: log.info(msg))
@@ -114,24 +136,50 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None) -> dict:
     floors0 = {N: floor_mod.measure_floor(N) for N in sizes}
     floor_mod.remember(floors0.values())
     say("floors: " + ", ".join(f"N={n}: {f.median * 1e6:.3g} us" for n, f in floors0.items()))
-    working, refused = pairs(probe=True)
+    working, refused = benchmarked_pairs(probe=True)
+    if pairs is not None:
+        want = {tuple(p) for p in pairs}
+        missing = sorted(want - set(working))
+        if missing:
+            raise ValueError(f"pairs {missing} are not expected-working pairs "
+                             "(lcp_basal.capabilities)")
+        working = [p for p in working if p in want]
     say(f"{len(working)} working pairs; refused: {[(f, s) for f, s, _ in refused]}")
-    case_list = cases(quick)
+    case_list = all_cases(quick)
+    if cases is not None:
+        known = {c.key for c in case_list}
+        bad = sorted(set(cases) - known)
+        if bad:
+            raise ValueError(f"unknown cases {bad}; valid: {', '.join(sorted(known))}")
+        case_list = tuple(c for c in case_list if c.key in set(cases))
     refs = references(case_list, quick, cache=out / "references.json")
     say("references ready")
-    budget = Budget(cfg["run_budget"], cfg["pair_budgets"])
+    budget = Budget(cfg["run_budget"], cfg["pair_budgets"], cfg.get("case_budgets"))
     recs = []
-    recs += levels(working, case_list, refs, budget, quick=quick, progress=progress)
-    recs += cost_runs(working, case_list, refs, budget, repeats=cfg["repeats"],
-                      progress=progress)
-    warm_cases = case_list[:1] if quick else case_list
-    recs += warm_variants(working, warm_cases, refs, budget, progress=progress)
-    recs += work_precision(working, case_list, refs, budget, quick=quick, progress=progress)
-    sc_recs, sc_notes = scaling(working, quick=quick, budget=cfg["scaling_budget"],
-                                max_step=cfg["max_step"], progress=progress)
-    bd_pairs = [p for p in working if not quick or p in QUICK_BREAKDOWN]
-    split = breakdown(bd_pairs, steps=5 if quick else 60, budget=cfg["run_budget"])
-    pred = study(case_list[:1] if quick else case_list, steps=5 if quick else 60)
+    if "level" in sweeps:
+        recs += levels(working, case_list, refs, budget, quick=quick, progress=progress)
+    if "cost" in sweeps:
+        recs += cost_runs(working, case_list, refs, budget, repeats=cfg["repeats"],
+                          progress=progress)
+    if "warm" in sweeps:
+        warm_cases = case_list[:1] if quick else case_list
+        recs += warm_variants(working, warm_cases, refs, budget, progress=progress)
+    if "path" in sweeps:
+        recs += work_precision(working, case_list, refs, budget, quick=quick,
+                               progress=progress)
+    if "adaptive" in sweeps:
+        recs += adaptive_paths(working, case_list, refs, budget, quick=quick,
+                               progress=progress)
+    sc_recs, sc_notes = [], {}
+    if "scaling" in sweeps:
+        sc_recs, sc_notes = scaling(working, quick=quick, budget=cfg["scaling_budget"],
+                                    max_step=cfg["max_step"], progress=progress)
+    split, pred = [], {"agreement": [], "breakdown": []}
+    if "breakdown" in sweeps:
+        bd_pairs = [p for p in working if not quick or p in QUICK_BREAKDOWN]
+        split = breakdown(bd_pairs, steps=5 if quick else 60, budget=cfg["run_budget"])
+    if "prediction" in sweeps:
+        pred = study(case_list[:1] if quick else case_list, steps=5 if quick else 60)
     say("breakdown done")
     floors1 = {N: floor_mod.measure_floor(N) for N in sizes}
     keys = [c.key for c in case_list]
@@ -147,7 +195,9 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None) -> dict:
         "costs": tables.cost_table(recs, keys),
         "warm": tables.warm_table(recs, keys),
         "profiles": profiles.profile_table(recs, LEVELS),
-        "work_precision": tables.wp_table(recs, keys),
+        "work_precision": tables.wp_table(recs, keys, refs=refs),
+        "adaptive": tables.adaptive_table(recs),
+        "sweeps": list(sweeps),
         "failures": tables.failures(recs + sc_recs),
         "breakdown": split,
         "prediction_agreement": pred["agreement"],
@@ -162,16 +212,19 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None) -> dict:
     tables.write_csv(out / "runs.csv", [r.row() for r in all_recs])
     _write_steps(out / "steps.npz", all_recs)
     for name in ("floors", "costs", "warm", "profiles", "scaling", "work_precision",
-                 "targets", "breakdown", "prediction_agreement",
+                 "adaptive", "targets", "breakdown", "prediction_agreement",
                  "prediction_breakdown"):
         tables.write_csv(out / f"{name}.csv", summary[name])
     figs = {}
-    for case in case_list:
-        figs[case.key] = plots.work_precision_figure(recs, case, refs[case.key],
-                                                     out / f"wp_{case.key}.png")
-    curves = {name: profiles.dolan_more(recs, name, TAUS) for name in LEVELS}
-    figs["profiles"] = plots.profiles_figure(curves, TAUS, out / "profiles.png")
-    figs["scaling"] = plots.scaling_figure(sc_recs, floor_s, slopes, out / "scaling.png")
+    if {"path", "level", "adaptive"} & set(sweeps):
+        for case in case_list:
+            figs[case.key] = plots.work_precision_figure(recs, case, refs[case.key],
+                                                         out / f"wp_{case.key}.png")
+    if "level" in sweeps:
+        curves = {name: profiles.dolan_more(recs, name, TAUS) for name in LEVELS}
+        figs["profiles"] = plots.profiles_figure(curves, TAUS, out / "profiles.png")
+    if "scaling" in sweeps:
+        figs["scaling"] = plots.scaling_figure(sc_recs, floor_s, slopes, out / "scaling.png")
     summary["figures"] = {k: str(v) for k, v in figs.items()}
     summary["elapsed_s"] = time.perf_counter() - t_start
     (out / "report.md").write_text(markdown(summary), encoding="utf-8")

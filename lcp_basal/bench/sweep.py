@@ -6,8 +6,19 @@ Work-precision path
     about four
     times the previous one and, for a first-order scheme, halves the error. The ``regularized``
     baseline follows the same grid and output steps with its regularisation and integrator
-    tolerance refined along :data:`lcp_basal.bench.pairs.REGULARIZED_PATH`. A path stops at its
-    first capped point (the next one would cost more).
+    tolerance refined along :data:`lcp_basal.bench.pairs.REGULARIZED_PATH`; in a full run it
+    goes one point further than the pairs (:data:`BASELINE_EXTRA`: ``(1600, dt0/16)``), so that
+    the adaptive paths below 1e-4 have a comparison. A path stops at its first capped point
+    (the next one would cost more).
+Adaptive path (issue 14)
+    Every pair whose formulation takes adaptive steps (:func:`lcp_basal.bench.pairs.
+    adaptive_pairs`: the ``moving_grid``, ``moving_grid_linear`` and ``fixed_grid`` pairs) at
+    default solver settings with ``simulate(..., rtol=r)``, ``r`` along :data:`RTOLS` (quick:
+    :data:`QUICK_RTOLS`), with ``N = adaptive_cells(r)`` cells (settings ``adaptive``, sweep
+    ``adaptive``, the record's ``rtol`` set). Same ``simulate`` call, same records, same
+    per-run cap; the path stops at its first capped point, or at a point whose predicted
+    time (the previous point's, times ``sqrt(rtol_prev/rtol)`` and the growth of ``N``
+    above 1000) exceeds the time left for it, recorded as ``skipped`` without running.
 Accuracy levels
     Every pair at ``low, mid, high`` on ``(N = 200, dt0)`` (quick: ``N = 100``); these runs are
     the steps of the performance profiles.
@@ -19,28 +30,97 @@ Warm-start variants
 
 Time budgets: every run has a wall-time cap (``run_budget``) and every pair a total per sweep
 (``pair_budgets[sweep]``, over all its runs of that sweep; for the ``regularized`` baseline, per
-case, so that every case has its comparison); a run that hits its cap is recorded as
-``capped``, and once a pair has used its total its remaining runs of that sweep are recorded as
+case, so that every case has its comparison); ``case_budgets[sweep]``, where given, caps a
+pair's runs of that sweep on one case as well (the adaptive sweep: so that a pair's first case
+does not use up the budget of the others); a run that hits its cap is recorded as ``capped``,
+and once a pair has used its total its remaining runs of that sweep are recorded as
 ``skipped`` without running.
+
+The grid of an adaptive run
+---------------------------
+``cells`` still sets the grid when the steps are adaptive, and only the time error is
+controlled, so ``N`` must grow with ``1/rtol`` or the path ends on a spatial-error plateau.
+Measured with moving_grid/enumeration at ``rtol = 1e-8`` (time error far below; 2026-12-15),
+the spatial error of the compared values is, relative:
+
+==========  ===================  ==================================================
+case        quantity             spatial error, N = 50 ... 3200
+==========  ===================  ==================================================
+similarity  ``h(10 s)``          4.5e-5, 1.1e-5, 2.8e-6, 7.0e-7, 1.6e-7, 2.7e-8, 7.2e-9:
+                                 ``~ 0.11 / N^2``
+similarity  ``u(0)(10 s)``       2.7e-4, 9.4e-5, 3.3e-5, 1.2e-5, 4.1e-6, 1.4e-6, 5.0e-7:
+                                 ``~ 0.1 / N^1.5``
+series      ``u(0)(20 s)``       5.7e-5, 3.1e-5, 1.3e-5, 5.4e-6, 2.1e-6, 7.7e-7, 2.8e-7:
+                                 ``~ 0.05 / N^1.5``
+==========  ===================  ==================================================
+
+The surface velocity converges as ``N^-1.5`` only (the shear rate of a mu(I) profile goes as
+the square root of the depth below the surface, so the uniform ``eta`` grid's error there is
+``O(d eta^1.5)``), and it is the compared value with the largest spatial error. The rule is
+therefore set on it: the smallest ``N = 50 * 2^k`` with ``0.1 N^-1.5 <= rtol / 2``,
+
+    N = 50 * 2^ceil(log2((0.2 / rtol)^(2/3) / 50)),   at least 50,   at most ``n_max``,
+
+which gives ``N = 50, 50, 200, 800, 6400, 25600`` at ``rtol = 1e-2 ... 1e-7`` (and 102 400
+at 1e-8, capped): the spatial error stays below half the tolerance, and the time error (about
+1.2-1.8 rtol on the similarity case, 0.6 rtol on the series case) dominates. (The rule
+``sqrt(0.5/rtol)`` would do for ``h``, whose error is second order, but would leave ``u(0)``
+spatial errors of about ``rtol`` at 1e-4 and ``4 rtol`` at 1e-6.) ``n_max``
+(:data:`ADAPTIVE_N_MAX`) is what the per-run cap allows: at ``N = 25600`` a formulation step
+of moving_grid/enumeration costs about 9 ms on the similarity case (3.7 ms on the series case,
+whose steps are floor-bound), and ``rtol = 1e-8`` takes about 14 000 of them there (about
+130 s, over the 60 s cap even at N = 25600, where the spatial error would be about 2.4 rtol);
+quick runs stop at ``N = 200``.
+
+The consequence for the order: the time error of the second-order schemes falls as
+``solves^-2`` (the formulation steps grow by about 3.2 per decade of rtol), but once ``N`` is
+in the range where a step's cost is linear in ``N`` (above about 1000; below, the fixed cost of
+a step dominates) the cost grows as ``rtol^-(1/2 + 2/3)``, so the error against the cost can
+fall asymptotically only as ``cost^-(6/7)`` for the surface velocity, whatever rule keeps the
+spatial error below the time error. The tables give both orders: against the CPU time and
+against the formulation steps taken (the time order; the order against the cost at a fixed
+``N``).
 """
 
 from __future__ import annotations
 
 import logging
-
+import math
 import time
 
-from .pairs import Spec, baseline_spec, level_spec
+from .pairs import Spec, adaptive_pairs, adaptive_spec, baseline_spec, level_spec
 from .runner import Record, expected_steps, run
 
-__all__ = ["Budget", "PATH", "QUICK_PATH", "WARM_VARIANTS", "work_precision", "levels", "cost_runs",
-           "warm_variants"]
+__all__ = ["Budget", "PATH", "QUICK_PATH", "BASELINE_EXTRA", "RTOLS", "QUICK_RTOLS",
+           "ADAPTIVE_N_MAX", "adaptive_cells", "WARM_VARIANTS", "work_precision",
+           "adaptive_paths", "levels", "cost_runs", "warm_variants"]
 
 log = logging.getLogger(__name__)
 
 #: (cells, dt / dt0) along a work-precision path.
 PATH = ((50, 2.0), (100, 1.0), (200, 0.5), (400, 0.25), (800, 0.125))
 QUICK_PATH = ((50, 2.0), (100, 1.0))
+#: The baseline's points past the pairs' path in a full run (cells, dt / dt0).
+BASELINE_EXTRA = ((1600, 0.0625),)
+
+#: Tolerances of an adaptive path, and the short prefix of a quick run.
+RTOLS = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+QUICK_RTOLS = (1e-2, 1e-3, 1e-4)
+#: Largest grid of an adaptive run (full, quick): what the per-run cap allows.
+ADAPTIVE_N_MAX = {False: 25_600, True: 200}
+#: The spatial error of the surface velocity, ~ SPATIAL_C N^-SPATIAL_P (module docstring).
+SPATIAL_C, SPATIAL_P = 0.1, 1.5
+
+
+def adaptive_cells(rtol: float, n_max: int = ADAPTIVE_N_MAX[False]) -> int:
+    """Cells of an adaptive run at tolerance ``rtol``: the smallest ``50 * 2^k`` whose spatial
+    error ``SPATIAL_C N^-SPATIAL_P`` is at most ``rtol / 2``, capped at ``n_max`` (module
+    docstring)."""
+    want = (SPATIAL_C / (0.5 * rtol)) ** (1.0 / SPATIAL_P)
+    N = 50
+    while N < want and N < n_max:
+        N *= 2
+    return int(min(N, n_max))
 
 #: (formulation, solver, name, variant, solver options): how each solver takes warm starts.
 #: ``cold``: no hints from the previous step (and OSQP's own warm start off);
@@ -59,28 +139,53 @@ WARM_VARIANTS = (
 
 class Budget:
     """Wall-time caps [s]: ``run_budget`` per run, ``pair_budgets[kind]`` per pair and sweep
-    kind (``level``, ``cost``, ``warm``, ``path``)."""
+    kind (``level``, ``cost``, ``warm``, ``path``, ``adaptive``; for the baseline per case),
+    and ``case_budgets[kind]`` per pair and case where given."""
 
-    def __init__(self, run_budget: float, pair_budgets: dict):
+    def __init__(self, run_budget: float, pair_budgets: dict, case_budgets: dict | None = None):
         self.run_budget, self.pair_budgets = run_budget, dict(pair_budgets)
+        self.case_budgets = dict(case_budgets or {})
         self.used: dict = {}
+
+    @staticmethod
+    def _keys(spec: Spec, case, kind: str):
+        # the baseline is what every pair is compared with, so it gets its budget per case
+        # (else a slow case would leave the next ones without a comparison)
+        pair_key = (spec.pair, kind) + ((case.key,) if spec.formulation == "regularized"
+                                        else ())
+        return pair_key, (spec.pair, kind, case.key)
+
+    def _left(self, spec: Spec, case, kind: str):
+        pair_key, case_key = self._keys(spec, case, kind)
+        return (self.pair_budgets.get(kind, math.inf) - self.used.get(pair_key, 0.0),
+                self.case_budgets.get(kind, math.inf) - self.used.get(case_key, 0.0))
+
+    def left(self, spec: Spec, case, sweep: str) -> float:
+        """The time a run of ``spec`` on ``case`` in ``sweep`` may take [s]: the smallest of
+        the run cap and what is left of the pair's (and case's) budgets."""
+        left, cleft = self._left(spec, case, sweep.split("#")[0])
+        return max(0.0, min(self.run_budget, left, cleft))
 
     def run(self, spec: Spec, case, N: int, dt: float, reference: dict, sweep: str):
         """:func:`lcp_basal.bench.runner.run` within the budgets (or a ``skipped`` record)."""
         kind = sweep.split("#")[0]
-        # the baseline is what every pair is compared with, so it gets its budget per case
-        # (else a slow case would leave the next ones without a comparison)
-        key = (spec.pair, kind) + ((case.key,) if spec.formulation == "regularized" else ())
-        total = self.pair_budgets.get(kind, float("inf"))
-        left = total - self.used.get(key, 0.0)
-        if left <= 0.0:
-            return Record(case.key, spec.formulation, spec.solver, spec.settings, N, dt, sweep,
-                          level=spec.level, expected_steps=expected_steps(case, dt),
-                          message=f"skipped: the pair used its {total:g} s budget of the "
-                                  f"{kind} sweep")
+        left, cleft = self._left(spec, case, kind)
+        if left <= 0.0 or cleft <= 0.0:
+            what = (f"its {self.pair_budgets[kind]:g} s budget of the {kind} sweep"
+                    if left <= 0.0 else
+                    f"its {self.case_budgets[kind]:g} s budget of the {kind} sweep on this "
+                    "case")
+            dt_rec = math.nan if spec.rtol is not None else dt
+            return Record(case.key, spec.formulation, spec.solver, spec.settings, N, dt_rec,
+                          sweep, level=spec.level, rtol=spec.rtol,
+                          expected_steps=expected_steps(case, dt_rec),
+                          message=f"skipped: the pair used {what}")
         t0 = time.perf_counter()
-        rec = run(spec, case, N, dt, reference, budget=min(self.run_budget, left), sweep=sweep)
-        self.used[key] = self.used.get(key, 0.0) + time.perf_counter() - t0
+        rec = run(spec, case, N, dt, reference, budget=min(self.run_budget, left, cleft),
+                  sweep=sweep)
+        spent = time.perf_counter() - t0
+        for key in set(self._keys(spec, case, kind)):  # one key for the baseline
+            self.used[key] = self.used.get(key, 0.0) + spent
         return rec
 
 
@@ -89,7 +194,8 @@ def _stopped(rec) -> bool:
 
 
 def _say(progress, rec):
-    msg = (f"{rec.case:10s} {rec.pair:32s} {rec.settings:22s} N={rec.N:<5d} dt={rec.dt:<8.4g} "
+    step = f"rtol={rec.rtol:<7.0e}" if rec.rtol is not None else f"dt={rec.dt:<8.4g}"
+    msg = (f"{rec.case:10s} {rec.pair:32s} {rec.settings:22s} N={rec.N:<5d} {step} "
            f"err={rec.error:9.3g} cpu={rec.cpu_time:7.2f}s step/floor={rec.cost_ratio:8.1f}"
            + ("" if rec.ok else f"  FAILED: {rec.message[:90]}"))
     log.info(msg)
@@ -105,7 +211,8 @@ def work_precision(pair_list, case_list, refs, budget: Budget, *, quick=False, p
     out = []
     for case in case_list:
         for spec in specs + ([None] if baseline else []):
-            for k, (N, factor) in enumerate(path):
+            points = path + (BASELINE_EXTRA if spec is None and not quick else ())
+            for k, (N, factor) in enumerate(points):
                 sp = baseline_spec(k) if spec is None else spec
                 rec = budget.run(sp, case, N, case.dt0 * factor, refs[case.key], "path")
                 out.append(rec)
@@ -113,6 +220,49 @@ def work_precision(pair_list, case_list, refs, budget: Budget, *, quick=False, p
                 if _stopped(rec):
                     break
     return out
+
+
+def adaptive_paths(pair_list, case_list, refs, budget: Budget, *, quick=False, progress=None,
+                   rtols=None, n_max=None):
+    """The adaptive work-precision paths of every pair that takes adaptive steps, on every case
+    (module docstring): ``rtol`` along :data:`RTOLS` (quick: :data:`QUICK_RTOLS`), ``N`` from
+    :func:`adaptive_cells`."""
+    rtols = tuple(rtols or (QUICK_RTOLS if quick else RTOLS))
+    n_max = ADAPTIVE_N_MAX[bool(quick)] if n_max is None else n_max
+    out = []
+    for case in case_list:
+        for f, s in adaptive_pairs(pair_list):
+            prev = None
+            for rtol in rtols:
+                spec, N = adaptive_spec(f, s, rtol), adaptive_cells(rtol, n_max)
+                guess = _predicted(prev, rtol, N)
+                left = budget.left(spec, case, "adaptive")
+                if guess > left:
+                    rec = Record(case.key, f, s, spec.settings, N, math.nan, "adaptive",
+                                 rtol=rtol, message=f"skipped: predicted to take about "
+                                 f"{guess:.3g} s, more than the {left:.3g} s left for it")
+                else:
+                    rec = budget.run(spec, case, N, math.nan, refs[case.key], "adaptive")
+                out.append(rec)
+                _say(progress, rec)
+                if _stopped(rec):
+                    break
+                prev = rec
+    return out
+
+
+def _predicted(prev, rtol: float, N: int) -> float:
+    """A guess of the wall time of the next point of an adaptive path from the previous one
+    [s] (0 for the first point): its formulation steps grow as ``rtol^-1/2`` (second order)
+    and, above ``N = 1000`` (where a step's cost becomes linear in ``N``), their cost as
+    ``N``. Only used to skip a point that would be capped anyway (it is not a measurement:
+    a skipped point is recorded as such)."""
+    if prev is None or not math.isfinite(prev.wall_time) or prev.rtol is None:
+        return 0.0
+    grow = math.sqrt(prev.rtol / rtol)
+    if N > 1000:
+        grow *= N / max(prev.N, 1000)
+    return prev.wall_time * grow
 
 
 def levels(pair_list, case_list, refs, budget: Budget, *, quick=False, progress=None):

@@ -1,5 +1,6 @@
 """The benchmark's tables, computed from the run records: costs at N = 200, warm starts,
-scaling, work-precision summaries, the targets of issue 6, failures; CSV and Markdown output.
+scaling, work-precision summaries (fixed-step and adaptive paths), the targets of issues 6 and
+14, failures; CSV and Markdown output.
 """
 
 from __future__ import annotations
@@ -12,8 +13,8 @@ import numpy as np
 
 from .scaling import slope
 
-__all__ = ["cost_table", "warm_table", "scaling_table", "cost_at_error", "wp_table",
-           "targets", "failures", "md_table", "write_csv"]
+__all__ = ["cost_table", "warm_table", "scaling_table", "cost_at_error", "observed_order",
+           "wp_table", "adaptive_table", "targets", "failures", "md_table", "write_csv"]
 
 EXACT_SOLVERS = ("enumeration", "lemke")
 
@@ -161,31 +162,91 @@ def cost_at_error(points, target: float):
     return math.nan, "not reached"
 
 
-def wp_table(records, case_keys, targets_err=(1e-2, 1e-3, 1e-4)) -> list[dict]:
-    """Per case and pair: the best error reached along the path and its CPU time, and the CPU
-    time to reach each target error (with its ratio to the baseline's)."""
+def observed_order(points, floor: float = 0.0, last: int = 3) -> float:
+    """The observed order of a refinement path: ``p`` in ``error ~ cost^-p``, the least-squares
+    slope of ``-log error`` against ``log cost`` over its ``last`` points (by cost) whose error
+    is above ``floor`` (the reference's own uncertainty, times 10: errors below it measure
+    the reference). The finest points are the path's asymptotic part. NaN with fewer than two
+    such points."""
+    pts = sorted((p for p in points if math.isfinite(p[0]) and math.isfinite(p[1])
+                  and p[0] > 0 and p[1] > floor and p[1] > 0), key=lambda p: p[0])[-last:]
+    if len(pts) < 2 or len({p[0] for p in pts}) < 2:
+        return math.nan
+    x = np.log([p[0] for p in pts])
+    y = np.log([p[1] for p in pts])
+    return float(-np.polyfit(x, y, 1)[0])
+
+
+def path_kind(r) -> str:
+    """``adaptive`` (error-controlled steps), ``fixed`` (steps ``dt``), or ``own (BDF)`` for
+    the baseline (``solve_ivp`` picks its steps)."""
+    if r.sweep == "adaptive":
+        return "adaptive"
+    return "own (BDF)" if r.formulation == "regularized" else "fixed"
+
+
+def _floor_of(reference) -> float:
+    if not reference:
+        return 0.0
+    vals, unc = reference.get("values", {}), reference.get("uncertainty", {})
+    rel = [u / abs(vals[k]) for k, u in unc.items() if vals.get(k)]
+    return 10.0 * max(rel, default=0.0)
+
+
+def wp_table(records, case_keys, targets_err=(1e-2, 1e-3, 1e-4), refs=None) -> list[dict]:
+    """Per case and pair, for its fixed-step path (sweep ``path``) and its adaptive path (sweep
+    ``adaptive``): the best error reached and its CPU time, the CPU time to reach each target
+    error (with the baseline's over it), and the observed order (:func:`observed_order`)
+    against the CPU time and against the formulation steps taken (``solves``: the time
+    order)."""
     rows = []
     for c in case_keys:
-        paths = {}
+        floor = _floor_of((refs or {}).get(c))
+        paths, solves = {}, {}
         for r in records:
-            if r.case == c and r.sweep == "path" and r.ok:
-                paths.setdefault(r.pair, []).append((r.cpu_time, r.error))
-        base = paths.get("regularized/solve_ivp", [])
-        for pair, pts in sorted(paths.items()):
+            if r.case == c and r.sweep in ("path", "adaptive") and r.ok:
+                key = (r.pair, path_kind(r))
+                paths.setdefault(key, []).append((r.cpu_time, r.error))
+                solves.setdefault(key, []).append((float(r.solves or r.steps), r.error))
+        base = paths.get(("regularized/solve_ivp", "own (BDF)"), [])
+        for (pair, kind), pts in sorted(paths.items()):
             best = min(pts, key=lambda p: p[1])
-            row = {"case": c, "pair": pair, "best error": best[1], "cpu at best [s]": best[0]}
+            row = {"case": c, "pair": pair, "steps": kind, "points": len(pts),
+                   "best error": best[1], "cpu at best [s]": best[0]}
             for e in targets_err:
                 cpu, how = cost_at_error(pts, e)
                 bcpu, bhow = cost_at_error(base, e)
                 row[f"cpu@{e:g} [s]"] = cpu if how != "at most" else f"<= {_fmt(cpu)}"
                 row[f"baseline/pair @{e:g}"] = (bcpu / cpu if math.isfinite(cpu) and
                                                 math.isfinite(bcpu) and cpu > 0 else math.nan)
+            row["order (cpu)"] = observed_order(pts, floor)
+            row["order (solves)"] = observed_order(solves[(pair, kind)], floor)
             rows.append(row)
     return rows
 
 
+def adaptive_table(records) -> list[dict]:
+    """Every point of the adaptive paths: case, pair, rtol, N, error, CPU time, accepted steps,
+    formulation steps (solves), cost per formulation step / floor, outcome."""
+    rows = []
+    for r in records:
+        if r.sweep != "adaptive":
+            continue
+        rows.append({"case": r.case, "pair": r.pair, "rtol": r.rtol, "N": r.N,
+                     "error": r.error if r.ok else math.nan, "error/rtol":
+                     r.error / r.rtol if r.ok and r.rtol else math.nan,
+                     "cpu [s]": r.cpu_time, "steps": r.steps, "solves": r.solves,
+                     "solve/floor": r.cost_ratio,
+                     "outcome": "ok" if r.ok else r.message[:120]})
+    return rows
+
+
+def _label(row) -> str:
+    return row["pair"] + (" [adaptive]" if row.get("steps") == "adaptive" else "")
+
+
 def targets(cost_rows, wp_rows) -> list[dict]:
-    """The targets of issue 6, met or missed."""
+    """The targets of issues 6 and 14, met or missed."""
     def best(pred):
         cands = [(r["all"], r["pair"]) for r in cost_rows if pred(r["pair"])
                  and math.isfinite(r["all"])]
@@ -202,11 +263,24 @@ def targets(cost_rows, wp_rows) -> list[dict]:
     sim = [r for r in wp_rows if r["case"] == "similarity" and r["pair"] !=
            "regularized/solve_ivp"]
     for key in [k for k in (sim[0] if sim else {}) if k.startswith("baseline/pair")]:
-        cands = [(r[key], r["pair"]) for r in sim if math.isfinite(r[key])]
+        cands = [(r[key], _label(r)) for r in sim if math.isfinite(r[key])]
         v, p = max(cands) if cands else (math.nan, "-")
         out.append({"target": f">= 10x cheaper than regularized at equal accuracy "
                               f"(similarity, error {key.split('@')[1]})", "pair": p,
                     "value": v, "met": v >= 10})
+    # issue 14: the adaptive moving_grid/enumeration path
+    ref = "moving_grid/enumeration"
+    for case in ("similarity", "series"):
+        row = next((r for r in wp_rows if r["case"] == case and r["pair"] == ref
+                    and r.get("steps") == "adaptive"), None)
+        if row is None:
+            continue
+        v = row.get("baseline/pair @0.0001", math.nan)
+        out.append({"target": f"adaptive >= 10x cheaper than regularized at error 1e-4 "
+                              f"({case})", "pair": _label(row), "value": v, "met": v >= 10})
+        v = row.get("order (cpu)", math.nan)
+        out.append({"target": f"adaptive: observed order of error vs cost >= 2 ({case})",
+                    "pair": _label(row), "value": v, "met": v >= 2})
     return out
 
 
