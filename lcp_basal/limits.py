@@ -435,15 +435,16 @@ def _similarity_lengths(scene, times: Iterable[tuple[str, float]]) -> list[_Leng
 
 
 def check_tolerances(rtol, atol) -> tuple[float, float]:
-    """The adaptive run's ``(rtol, atol)``, checked: ``rtol`` in ``[1e-12, 0.5]`` (below, the
-    steps' own round-off and the verdict's tolerance dominate the error; above, the error
-    estimate is meaningless), ``atol`` in ``[0, 1]`` relative to the scene's scales (default
+    """The adaptive run's ``(rtol, atol)``, checked: ``rtol`` in ``[1e-10, 0.5]`` (below, the
+    steps' own round-off and the verdict's tolerance, 1e-9, dominate the error, and the graded
+    first step from rest would fall below the loop's smallest step; above, the error estimate
+    is meaningless), ``atol`` in ``[0, 1]`` relative to the scene's scales (default
     ``rtol``). Refused with :class:`~lcp_basal.errors.SceneError`."""
     if rtol is None:
         raise SceneError(f"atol = {atol!r} was given without rtol; adaptive steps need rtol "
                          "(e.g. --rtol 1e-4), and atol defaults to it")
     out = []
-    for name, value, lo, hi in (("rtol", rtol, 1e-12, 0.5),
+    for name, value, lo, hi in (("rtol", rtol, 1e-10, 0.5),
                                 ("atol", rtol if atol is None else atol, 0.0, 1.0)):
         try:
             x = float(value)

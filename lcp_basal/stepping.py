@@ -64,10 +64,13 @@ the event is listed in :attr:`Result.events` with its time. The inclination prot
 breakpoints and the save times are landed on exactly; a breakpoint is an event too.
 
 **Robustness.** A solve that fails (the verdict rejects it, or the solver gives up) shrinks the
-step by 4 and retries. The step size may not collapse: below ``64 eps t`` (no longer a distinct
-time), or after 60 rejections in a row, the run stops with a
-:class:`~lcp_basal.errors.ConvergenceError` that says why (the last error estimate or the last
-failed solve).
+step by 4 and retries. A first step from rest that ends in another mode than the formulation's
+``start_mode`` (a floor reached within it) is shortened tenfold, up to six decades; a mode that
+persists over them, or shortened steps the solver cannot take (four failures), make the start
+in that mode, as a fixed step would. The step size may not collapse: below ``64 eps t`` (no
+longer a distinct time) or ``1e-18 t_end`` (a crawl), or after 60 rejections in a row, the run
+stops with a :class:`~lcp_basal.errors.ConvergenceError` that says why (the last error estimate
+or the last failed solve).
 """
 
 from __future__ import annotations
@@ -89,6 +92,10 @@ MAX_REJECTIONS = 60
 MAX_LOCATE = 80
 #: Decades of the first step over which a start in an unexpected mode is retried shorter.
 START_DECADES = 6
+#: Failed solves, after a start in an unexpected mode was shortened, before that mode is taken.
+START_FAILURES = 4
+#: Smallest step relative to the run's duration: below it the run is crawling (a collapse).
+MIN_STEP = 1e-18
 #: The ``after`` of a located switch until the step past it is accepted.
 PENDING = "?"
 
@@ -284,6 +291,7 @@ class AdaptiveSteps:
         self._taker = _Taker(form, scene, sessions, solve_step)
         self._form, self._scene = form, scene
         self._warm = None
+        self._start_fallback = False
         tau = min(self.first_step, self.max_step, self.t_end)
         allow_switch = state.mode == "rest"
         just_cut = False
@@ -295,12 +303,19 @@ class AdaptiveSteps:
             if not marks:
                 break
             t = state.t
+            n_events = len(self.events)
+            # the mode the column is documented to be in: the far side of a switch the last
+            # step was cut at, else its own
+            last = self.events[-1] if self.events else None
+            documented = state.mode
+            if last is not None and (just_cut or last.t >= t):
+                documented = last.after
             self._rejections, self._last_err, self._last_fail = 0, None, None
             seen = []  # (step, err) of rejected singular starts, to measure the exponent
             at_switch = 0
             while True:
                 if self._rejections > MAX_REJECTIONS or tau <= 0.0 \
-                        or tau < 64.0 * np.finfo(float).eps * t:
+                        or tau < max(64.0 * np.finfo(float).eps * t, MIN_STEP * self.t_end):
                     self._collapse(t, tau)
                 step = min(tau, self.max_step)
                 remaining = marks[0] - t
@@ -344,9 +359,16 @@ class AdaptiveSteps:
             # the start of a step was crossed by that step already
             allow_switch = just_cut = bool(cut)
             if landed and new.t in self.breakpoints:
-                self.events.append(Event(new.t, "inclination", new.mode, new.mode))
+                # the mode after it is that of the next step (settled when it is accepted)
+                self.events.append(Event(new.t, "inclination", new.mode, PENDING))
                 allow_switch = True
             self._settle_pending(new)
+            if len(self.events) == n_events and documented != PENDING \
+                    and new.mode != documented:
+                # a change of mode no location saw (a formulation that does not locate, a
+                # second switch right after a located one): listed, to within the step
+                self.events.append(Event(new.t - 0.5 * step, "switch", documented, new.mode,
+                                         0.5 * step))
             save = landed and new.t in self.save_times
             yield new, self._taker.record(), save, new.t - state.t
             state = new
@@ -360,7 +382,7 @@ class AdaptiveSteps:
                 continue
             if new.t <= ev.t:
                 continue  # the step that ends just short of it
-            if new.mode == ev.before:
+            if new.mode == ev.before and ev.kind == "switch":
                 del self.events[k]
             else:
                 self.events[k] = replace(ev, after=new.mode)
@@ -387,6 +409,14 @@ class AdaptiveSteps:
             F1 = take(state, t + 0.5 * step, warm)
             F2 = take(F1, t_new, warm)
         except StepFailure as exc:
+            mismatched = [k[0] for k in seen if k[1] == "mode"]  # their step sizes
+            if state.mode == "rest" and state.h == 0.0 and mismatched:
+                # shortening a start that reached another mode has led to steps the solver
+                # cannot take: after a few, take the start in that mode, as a fixed step does
+                seen.append((step, "fail"))
+                if sum(1 for k in seen if k[1] == "fail") >= START_FAILURES:
+                    self._start_fallback = True
+                    return self._reject(mismatched[-1], exc)
             return self._reject(0.25 * step, exc)
         singular = state.mode == "rest" and state.h == 0.0 and F1.mode != "rest"
         locates = getattr(form, "locates_events", True)
@@ -400,7 +430,8 @@ class AdaptiveSteps:
             expected = self._start_mode(state, t_new, step)
             mismatch = expected is not None and any(x is not None and x.mode != expected
                                                     for x in (F1, F2, C))
-            if mismatch and sum(1 for k in seen if k[1] == "mode") < START_DECADES:
+            if mismatch and sum(1 for k in seen if k[1] == "mode") < START_DECADES \
+                    and not self._start_fallback:
                 # the first step already reached another mode (a floor, say): a switch after
                 # the start, which the clipped error estimate cannot see; the start is shorter.
                 # A mode that persists over START_DECADES decades of the step is the start's
@@ -415,6 +446,7 @@ class AdaptiveSteps:
                 fac = SAFETY * err ** (-1.0 / q) if math.isfinite(err) else 1e-6
                 return self._reject(step * min(max(fac, 1e-6), 0.9))
             self.events.append(Event(t, "start", state.mode, F1.mode))
+            self._start_fallback = False
             return ("accept", F2, err, q, step, False)
         # a switch inside the step is located before the error is judged: the error estimate
         # of a step across a switch measures the kink, not the step
@@ -425,10 +457,11 @@ class AdaptiveSteps:
             return self._reject(step * min(max(fac, SHRINK_MIN), 0.9))
         return ("accept", self._combine(state, F2, C, ref), err, 2.0, step, False)
 
-    def _to_switch(self, state, ref, step, C, F1, F2, just_cut):
+    def _to_switch(self, state, ref, step, C, F1, F2, just_cut, single=False):
         """Locate the switch inside the step and take the step to it."""
         take, warm, t = self._taker.take, self._warm, state.t
-        located = self._locate(state, ref, step, C, F1, F2)
+        full_c, F1_full, F2_full = C, F1, F2
+        located = self._locate(state, ref, step, C, F1, F2, single)
         if located is None:  # the switch is at t itself, within xtol
             if just_cut:  # ... the one the previous step was cut at: step on across it
                 err = self.error(F2, C) if C is not None else 0.0
@@ -457,6 +490,12 @@ class AdaptiveSteps:
                 F2 = take(F1, t + a, warm)
         except StepFailure as exc:
             return self._reject(0.25 * a, exc)
+        if C.mode != ref and F2.mode != ref and not single:
+            # both steps to a have switched already: the extrapolated switching function
+            # crossed later than the steps do; locate on the single steps instead, so that
+            # every state before the listed switch is on its near side
+            return self._to_switch(state, ref, step, full_c,
+                                   F1_full, F2_full, just_cut, single=True)
         err = self.error(F2, C)
         self._last_err = (err, a)
         if err > 1.0:
@@ -473,7 +512,7 @@ class AdaptiveSteps:
     def _start_exponent(form, scene, state, t_new, step, seen) -> float:
         get = getattr(form, "start_exponent", None)
         alpha = get(scene, state, t_new - 0.5 * step) if get is not None else None
-        seen = [k for k in seen if k[1] != "mode"]
+        seen = [k for k in seen if k[1] not in ("mode", "fail")]
         if alpha is None and len(seen) >= 2:
             (t1, e1), (t2, e2) = seen[-2], seen[-1]
             if e1 > 0 and e2 > 0 and t1 != t2:
@@ -536,7 +575,7 @@ class AdaptiveSteps:
         """How closely a switch is located [s]: ``rtol`` of the time (or of the step)."""
         return max(self.rtol * max(t, step), 64.0 * np.finfo(float).eps * max(t, step))
 
-    def _locate(self, state, ref, step, C, F1, F2):
+    def _locate(self, state, ref, step, C, F1, F2, single=False):
         """Bracket the switch: ``(a, b, left, right, xtol)`` with the step of ``a`` still in
         ``ref`` and that of ``b`` past it, ``b - a <= xtol`` (``left``/``right``: their
         probes, :meth:`_probe`); None when the switch is within ``xtol`` of ``state.t``.
@@ -548,7 +587,7 @@ class AdaptiveSteps:
         # the extrapolated function (3 solves per probe); else on single steps (1 solve)
         # (not towards an arrest: h vanishes there as a power of t_a - t, the expansion in the
         # step fails, and single steps locate it)
-        extrapolated = (C is not None and "rest" not in (C.mode, F2.mode)
+        extrapolated = (not single and C is not None and "rest" not in (C.mode, F2.mode)
                         and self._value(base, C) is not None
                         and self._combine(state, F2, C, F2.mode) is not F2)
         full = None
@@ -592,7 +631,10 @@ class AdaptiveSteps:
 
     def _combine(self, start, fine, coarse, ref):
         """The Richardson combination ``2 fine - coarse`` when the formulation can make it and
-        both stayed in ``ref``; else ``fine``."""
+        both stayed in ``ref``; else ``fine``, or ``coarse`` when only the fine path left
+        ``ref`` (a step cut short of a switch must end on its near side)."""
+        if fine.mode != ref and coarse.mode == ref:
+            return coarse
         if fine.mode != ref or coarse.mode != ref:
             return fine
         get = getattr(self._form, "extrapolate", None)

@@ -279,5 +279,5 @@ def test_cli_refuses_a_bad_rtol_with_exit_2(tmp_path, capsys):
     from lcp_basal.cli import main
     rc = main(["run", "parez-stop", "--rtol", "2", "--out", str(tmp_path / "b")])
     err = capsys.readouterr().err
-    assert rc == 2 and "rtol = 2.0 must be a number in [1e-12, 0.5]" in err
+    assert rc == 2 and "rtol = 2.0 must be a number in [1e-10, 0.5]" in err
     assert "Traceback" not in err
