@@ -53,15 +53,24 @@ start, fragile or brittle, walls or not, and is what is used.
 
 **Mode switches are located, not stepped over.** A step whose three solves do not all stay in
 the mode the column was in (``bypass``, ``entrain``, ``detrain``, ``floor``, ``rest``) contains
-a switch. Its time is found to ``xtol = rtol max(t, tau)`` on single steps of the
-formulation from ``S``, by a safeguarded secant on the formulation's switching function
-(:meth:`~lcp_basal.formulation.Formulation.switching_function`: continuous, positive while the
-step stays in the old mode and negative past the switch -- e.g. ``gamma_b - d/h`` for the start
-of detrainment, ``(H - h) gamma_max/h - (gamma_b - gamma_max)`` for floor contact, the surface
-velocity for an arrest), or by bisection on the mode when there is none. The run then steps to
-just before the switch (error-controlled like any step), restarts there in the new mode, and
-the event is listed in :attr:`Result.events` with its time. The inclination protocol's
-breakpoints and the save times are landed on exactly; a breakpoint is an event too.
+a switch (detected before the error is judged: the error estimate of a step across a switch
+measures the kink, not the step). Its time is found to ``xtol = rtol max(t, tau)`` by a
+safeguarded secant (bisection where the secant leaves the bracket) on the formulation's
+switching function (:meth:`~lcp_basal.formulation.Formulation.switching_function`: continuous,
+positive while the step stays in the old mode and negative past the switch -- e.g. ``gamma_b -
+d/h`` for the start of detrainment, ``(H - h) gamma_max/h - (gamma_b - gamma_max)`` for floor
+contact, the surface velocity for an arrest). Where the formulation extrapolates, the function
+is that of the step-doubled pair, ``2 s(F2) - s(C)``, accurate to ``O(tau^3)`` (three solves per
+probe); towards an arrest, where ``h`` vanishes as a power of ``t_a - t`` and no expansion in
+the step holds, and where the extrapolated crossing falls after both steps have switched, it
+is that of single steps (one solve, ``O(tau^2)``); without a function, the mode label is
+bisected. The run then steps to just before the switch (error-controlled like any step; the
+state there is on the switch's near side), restarts there in the new mode (an arrest: at rest,
+exactly, from the far side of the bracket), and the event is listed in :attr:`Result.events`
+with its time and the bracket's half-width. A mode change that no location saw (a formulation
+with ``locates_events = False``, a second switch right after a located one) is listed too, to
+within its step. The inclination protocol's breakpoints and the save times are landed on
+exactly; a breakpoint is an event, with the mode of the step after it.
 
 **Robustness.** A solve that fails (the verdict rejects it, or the solver gives up) shrinks the
 step by 4 and retries. A first step from rest that ends in another mode than the formulation's
