@@ -143,6 +143,25 @@ def test_the_quick_adaptive_path_runs_the_rtol_prefix_with_growing_grids():
         assert set(r.error_parts) == {"t_d", "t_a"}
 
 
+def test_a_short_path_point_is_repeated_and_takes_the_median_time():
+    from lcp_basal.bench.runner import Record
+    from lcp_basal.bench.sweep import _point
+
+    class Fake:
+        def __init__(self, times):
+            self.times = list(times)
+
+        def run(self, spec, case, N, dt, reference, sweep):
+            t = self.times.pop(0)
+            return Record("c", "f", "s", "adaptive", N, dt, sweep, ok=True, cpu_time=t,
+                          wall_time=t, error=1e-3)
+
+    rec = _point(Fake([0.3, 0.1, 0.2]), None, None, 50, 0.1, {}, "adaptive", 3)
+    assert rec.cpu_time == 0.2 and rec.repeats == 3 and rec.extra["cpu_times"] == [0.3, 0.1, 0.2]
+    rec = _point(Fake([2.0]), None, None, 50, 0.1, {}, "adaptive", 3)  # long: measured once
+    assert rec.cpu_time == 2.0 and rec.repeats == 1
+
+
 def test_the_stop_case_of_an_adaptive_run_reads_the_located_switches():
     from types import SimpleNamespace
     from lcp_basal.stepping import Event

@@ -76,6 +76,8 @@ class Record:
     level: float | None = None
     rtol: float | None = None
     solves: int = 0
+    #: runs whose median CPU and wall times these are (a short path point is repeated)
+    repeats: int = 1
     extra: dict = field(default_factory=dict)
     # per-step arrays (not written to the CSV table)
     step_time: np.ndarray = field(default=None, repr=False)

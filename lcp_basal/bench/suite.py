@@ -166,10 +166,10 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
         recs += warm_variants(working, warm_cases, refs, budget, progress=progress)
     if "path" in sweeps:
         recs += work_precision(working, case_list, refs, budget, quick=quick,
-                               progress=progress)
+                               progress=progress, repeats=cfg["repeats"])
     if "adaptive" in sweeps:
         recs += adaptive_paths(working, case_list, refs, budget, quick=quick,
-                               progress=progress)
+                               progress=progress, repeats=cfg["repeats"])
     sc_recs, sc_notes = [], {}
     if "scaling" in sweeps:
         sc_recs, sc_notes = scaling(working, quick=quick, budget=cfg["scaling_budget"],

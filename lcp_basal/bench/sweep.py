@@ -19,6 +19,10 @@ Adaptive path (issue 14)
     per-run cap; the path stops at its first capped point, or at a point whose predicted
     time (the previous point's, times ``sqrt(rtol_prev/rtol)`` and the growth of ``N``
     above 1000) exceeds the time left for it, recorded as ``skipped`` without running.
+Repeats
+    A path point (fixed-step, baseline or adaptive) whose run takes less than
+    :data:`REPEAT_BELOW` = 1 s is run ``repeats`` times in all (full: 3, quick: 1) and its CPU
+    time is the median: the short points are where the work-precision ratios are read.
 Accuracy levels
     Every pair at ``low, mid, high`` on ``(N = 200, dt0)`` (quick: ``N = 100``); these runs are
     the steps of the performance profiles.
@@ -88,6 +92,8 @@ import logging
 import math
 import time
 
+import numpy as np
+
 from .pairs import Spec, adaptive_pairs, adaptive_spec, baseline_spec, level_spec
 from .runner import Record, expected_steps, run
 
@@ -102,6 +108,11 @@ PATH = ((50, 2.0), (100, 1.0), (200, 0.5), (400, 0.25), (800, 0.125))
 QUICK_PATH = ((50, 2.0), (100, 1.0))
 #: The baseline's points past the pairs' path in a full run (cells, dt / dt0).
 BASELINE_EXTRA = ((1600, 0.0625),)
+
+#: A path point whose run is shorter than this [s] is repeated (``repeats`` in all) and its
+#: times are the medians: a run of 0.01-0.4 s measured alone moved by up to 60 % between two
+#: runs of the same commit on the shared machine.
+REPEAT_BELOW = 1.0
 
 #: Tolerances of an adaptive path, and the short prefix of a quick run.
 RTOLS = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
@@ -203,9 +214,31 @@ def _say(progress, rec):
         progress(msg)
 
 
+def _point(budget: Budget, spec: Spec, case, N: int, dt: float, reference: dict, sweep: str,
+           repeats: int):
+    """One point of a work-precision path: a run, repeated ``repeats`` times in all when it
+    completes in less than :data:`REPEAT_BELOW` seconds; its CPU and wall times are then the
+    medians of the completed repeats (``extra["cpu_times"]`` lists them). The runs are
+    bit-identical, so only the times differ."""
+    rec = budget.run(spec, case, N, dt, reference, sweep)
+    if repeats <= 1 or not rec.ok or not rec.wall_time < REPEAT_BELOW:
+        return rec
+    cpu, wall = [rec.cpu_time], [rec.wall_time]
+    for _ in range(repeats - 1):
+        again = budget.run(spec, case, N, dt, reference, sweep)
+        if again.ok:
+            cpu.append(again.cpu_time)
+            wall.append(again.wall_time)
+    rec.cpu_time, rec.wall_time = float(np.median(cpu)), float(np.median(wall))
+    rec.repeats = len(cpu)
+    rec.extra = dict(rec.extra, cpu_times=cpu)
+    return rec
+
+
 def work_precision(pair_list, case_list, refs, budget: Budget, *, quick=False, progress=None,
-                   baseline=True):
-    """The work-precision paths of every pair (and the baseline) on every case."""
+                   baseline=True, repeats=1):
+    """The work-precision paths of every pair (and the baseline) on every case (a point under
+    :data:`REPEAT_BELOW` seconds is run ``repeats`` times, :func:`_point`)."""
     path = QUICK_PATH if quick else PATH
     specs = [level_spec(f, s, "default") for f, s in pair_list]
     out = []
@@ -214,7 +247,8 @@ def work_precision(pair_list, case_list, refs, budget: Budget, *, quick=False, p
             points = path + (BASELINE_EXTRA if spec is None and not quick else ())
             for k, (N, factor) in enumerate(points):
                 sp = baseline_spec(k) if spec is None else spec
-                rec = budget.run(sp, case, N, case.dt0 * factor, refs[case.key], "path")
+                rec = _point(budget, sp, case, N, case.dt0 * factor, refs[case.key], "path",
+                             repeats)
                 out.append(rec)
                 _say(progress, rec)
                 if _stopped(rec):
@@ -223,10 +257,11 @@ def work_precision(pair_list, case_list, refs, budget: Budget, *, quick=False, p
 
 
 def adaptive_paths(pair_list, case_list, refs, budget: Budget, *, quick=False, progress=None,
-                   rtols=None, n_max=None):
+                   rtols=None, n_max=None, repeats=1):
     """The adaptive work-precision paths of every pair that takes adaptive steps, on every case
     (module docstring): ``rtol`` along :data:`RTOLS` (quick: :data:`QUICK_RTOLS`), ``N`` from
-    :func:`adaptive_cells`."""
+    :func:`adaptive_cells` (a point under :data:`REPEAT_BELOW` seconds is run ``repeats``
+    times, :func:`_point`)."""
     rtols = tuple(rtols or (QUICK_RTOLS if quick else RTOLS))
     n_max = ADAPTIVE_N_MAX[bool(quick)] if n_max is None else n_max
     out = []
@@ -242,7 +277,8 @@ def adaptive_paths(pair_list, case_list, refs, budget: Budget, *, quick=False, p
                                  rtol=rtol, message=f"skipped: predicted to take about "
                                  f"{guess:.3g} s, more than the {left:.3g} s left for it")
                 else:
-                    rec = budget.run(spec, case, N, math.nan, refs[case.key], "adaptive")
+                    rec = _point(budget, spec, case, N, math.nan, refs[case.key], "adaptive",
+                                 repeats)
                 out.append(rec)
                 _say(progress, rec)
                 if _stopped(rec):

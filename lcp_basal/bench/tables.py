@@ -226,8 +226,9 @@ def wp_table(records, case_keys, targets_err=(1e-2, 1e-3, 1e-4), refs=None) -> l
 
 
 def adaptive_table(records) -> list[dict]:
-    """Every point of the adaptive paths: case, pair, rtol, N, error, CPU time, accepted steps,
-    formulation steps (solves), cost per formulation step / floor, outcome."""
+    """Every point of the adaptive paths: case, pair, rtol, N, error, CPU time (the median of
+    ``runs`` runs), accepted steps, formulation steps (solves), cost per formulation step /
+    floor, outcome."""
     rows = []
     for r in records:
         if r.sweep != "adaptive":
@@ -235,7 +236,8 @@ def adaptive_table(records) -> list[dict]:
         rows.append({"case": r.case, "pair": r.pair, "rtol": r.rtol, "N": r.N,
                      "error": r.error if r.ok else math.nan, "error/rtol":
                      r.error / r.rtol if r.ok and r.rtol else math.nan,
-                     "cpu [s]": r.cpu_time, "steps": r.steps, "solves": r.solves,
+                     "cpu [s]": r.cpu_time, "runs": r.repeats, "steps": r.steps,
+                     "solves": r.solves,
                      "solve/floor": r.cost_ratio,
                      "outcome": "ok" if r.ok else r.message[:120]})
     return rows
