@@ -19,6 +19,11 @@ from lcp_basal import Bed, ConvergenceError, Floor, Grains, Protocol, Walls
 from .conftest import check_invariants, lagging_gap, residual_tolerance
 from .test_extremes import PAREZ, RTOL, TRENTO, similarity
 
+# moving_grid_linear warns (ValidityWarning) where its lagged coefficients misplace a step: near
+# an arrest the layer is thin enough for that at any step the error control allows; the cases
+# below check its invariants and physics regardless, and the warning itself is tested elsewhere
+pytestmark = pytest.mark.filterwarnings("ignore::lcp_basal.ValidityWarning")
+
 #: Accepted steps any case may take (a collapse would take far more).
 MAX_STEPS = 20_000
 RT = 1e-4
