@@ -151,7 +151,7 @@ def work_precision_figure(records, case, reference: dict, path: Path) -> Path:
         handles += [Line2D([], [], color="gray", ls="-", marker="o"),
                     Line2D([], [], color="gray", ls="--", marker="o", markerfacecolor="none")]
         labels += ["fixed steps (path)", "adaptive steps (rtol)"]
-    note = ("f* / a*: the fixed / adaptive path ended\nat a failed or capped run"
+    note = ("f* / a*: the fixed / adaptive path ended\nat a failed, capped or skipped run"
             if failed else None)
     right = 0.79 if ax2 is not None else 0.69
     fig.tight_layout(rect=(0, 0, right, 0.95))
