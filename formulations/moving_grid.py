@@ -635,6 +635,12 @@ class MovingGrid(Formulation):
         d = max(start.h - h, 0.0) / dt
         return self._make_state(fine.t, h, v, e, d, fine.mode, gb)
 
+    def arrested_state(self, scene, state: State, t: float) -> State:
+        """The column at rest at ``t``: ``h = 0``, ``u = 0``, the layer detrained over the step
+        (what :meth:`read` returns for a step that ends on the arrest bound)."""
+        dt = t - state.t
+        return self._make_state(t, 0.0, np.zeros(self.cells), 0.0, state.h / dt, "rest", 0.0)
+
     def start_exponent(self, scene, state: State, t: float) -> float | None:
         """How the first step from rest departs from its limit, ``~ dt^alpha``: ``alpha = 2/3``
         for a brittle bed (``h ~ t^(2/3)``, (5.18)), ``1/2`` for a fragile one (the jump to

@@ -38,6 +38,8 @@ make it better at it (the defaults are safe):
 * ``start_exponent(scene, state, t)`` and ``start_mode(scene, state, t)``: how the first step
   from rest departs from its limit (``~ dt^alpha``) and the mode it starts in (default: the
   exponent is measured from two attempts, the mode not checked).
+* ``arrested_state(scene, state, t)``: the column at rest at ``t``, for a detraining layer
+  thinner than the absolute tolerance whose steps can no longer be solved (default ``None``).
 * ``locates_events = False`` when mode labels flip from step to step for reasons of the
   discretisation (nothing to locate); ``adaptive_unsupported = "reason"`` refuses adaptive
   steps with that reason.
@@ -191,4 +193,8 @@ class Formulation(abc.ABC):
 
     def start_mode(self, scene, state: State, t: float) -> str | None:
         """The mode just after a start from rest at ``t``, or None (not checked)."""
+        return None
+
+    def arrested_state(self, scene, state: State, t: float) -> State | None:
+        """The column at rest at ``t`` after ``state`` (a layer that has stopped), or None."""
         return None

@@ -396,6 +396,22 @@ class AdaptiveSteps:
             else:
                 self.events[k] = replace(ev, after=new.mode)
 
+    def _arrest_within_tolerance(self, state, step, failure):
+        """A detraining layer thinner than the absolute tolerance ``atol L`` whose steps the
+        solver can no longer take (the verdict's round-off at a vanishing thickness) has
+        stopped, to within the tolerance: the arrested state from the formulation
+        (:meth:`~lcp_basal.formulation.Formulation.arrested_state`) at the time the layer's
+        thinning rate empties it, within the step; None when that does not apply."""
+        get = getattr(self._form, "arrested_state", None)
+        if get is None or state.mode != "detrain" or not 0.0 < state.h <= self.atol * self.L:
+            return None
+        span = step if state.d <= 0.0 else min(step, state.h / state.d)
+        new = get(self._scene, state, state.t + span)
+        if new is None:
+            return None
+        self.events.append(Event(state.t + 0.5 * span, "switch", "detrain", "rest", 0.5 * span))
+        return ("accept", new, 0.0, 2.0, span, True)
+
     def _reject(self, tau, failure=None):
         self._rejections += 1
         self.rejected += 1
@@ -418,6 +434,9 @@ class AdaptiveSteps:
             F1 = take(state, t + 0.5 * step, warm)
             F2 = take(F1, t_new, warm)
         except StepFailure as exc:
+            arrest = self._arrest_within_tolerance(state, step, exc)
+            if arrest is not None:
+                return arrest
             mismatched = [k[0] for k in seen if k[1] == "mode"]  # their step sizes
             if state.mode == "rest" and state.h == 0.0 and mismatched:
                 # shortening a start that reached another mode has led to steps the solver
@@ -486,7 +505,17 @@ class AdaptiveSteps:
         if past is not None and past.mode == "rest" and past.h == 0.0:
             # an arrest: the column past it is exactly at rest, so the step ends there (a step
             # to just short of it would leave a layer too thin to resolve, and the next one
-            # would have to locate the same instant again)
+            # would have to locate the same instant again). A long step can have two
+            # solutions, a detrainment and an arrest: the arrest is taken only when the two
+            # half steps to b arrest too
+            try:
+                half = take(state, t + 0.5 * b, warm)
+                twice = take(half, t + b, warm)
+            except StepFailure as exc:
+                return self._reject(0.25 * b, exc)
+            if twice.mode != "rest":
+                self._last_err = (math.inf, b)
+                return self._reject(0.5 * b)
             self.events.append(Event(t + 0.5 * (a + b), "switch", ref, "rest", 0.5 * (b - a)))
             return ("accept", past, 0.0, 2.0, b, True)
         # the step to just short of the switch, error-controlled like any

@@ -281,3 +281,16 @@ def test_cli_refuses_a_bad_rtol_with_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "rtol = 2.0 must be a number in [1e-10, 0.5]" in err
     assert "Traceback" not in err
+
+
+def test_a_long_step_to_a_spurious_arrest_is_not_taken():
+    """A long step can have two solutions, a detrainment and an arrest: josephy found the
+    arrest at t = 5.13 s where the flow stops at 6.16 s; an arrest is now taken only when the
+    two half steps to it arrest too."""
+    ref = lcp_basal.simulate(STOP, t_end=7.0, rtol=1e-2, cells=50, save_times=())
+    res = lcp_basal.simulate(STOP, solver="josephy", t_end=7.0, rtol=1e-2, cells=50,
+                             save_times=())
+    t_a = [e.t for e in res.events if e.after == "rest"]
+    t_ref = [e.t for e in ref.events if e.after == "rest"]
+    assert len(t_a) == len(t_ref) == 1
+    assert abs(t_a[0] / t_ref[0] - 1.0) < 0.01
