@@ -17,7 +17,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 TABLES = ("costs", "warm", "profiles", "scaling", "work_precision", "targets", "breakdown",
-          "prediction_agreement", "prediction_breakdown", "floors")
+          "prediction_agreement", "prediction_breakdown", "floors", "adaptive")
 
 
 def main(argv=None) -> int:
