@@ -119,6 +119,16 @@ def markdown(s: dict) -> str:
                 "location of switches), `solve/floor` the median cost of one of them in "
                 "floors. The stop case's t_d and t_a are read from the located switches "
                 "(`Result.events`).", "", md_table(cols, _rows(ad, cols)), ""]
+    gs = s.get("generic_summary", [])
+    if gs:
+        from .generic import FAIL_UNITS, SHIFT, SUCCESS_TOL, markdown as generic_markdown
+        out += ["## Generic LCP solvers and their peers (issue 18)", "",
+                f"Siconos LCPs, Murty n = 8...16, random P-matrix and PSD instances "
+                f"(`lcp_basal.bench.generic`). Success: residual ||min(z, Mz+q)||_inf / "
+                f"max(1, ||q||_inf) <= {SUCCESS_TOL:g}, recomputed here. Times in units of one "
+                f"LAPACK dgesv of the same n; shifted geometric means (shift {SHIFT:g}), a "
+                f"failure counted at {FAIL_UNITS:g}; `*_common_*`: over the instances both "
+                "the solver and lemke solve.", "", generic_markdown(gs), ""]
     if s["refused"]:
         out += ["## Pairs refused", "", md_table(["pair", "reason"],
                                                  [[r["pair"], r["reason"]] for r in s["refused"]]),

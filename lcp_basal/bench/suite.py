@@ -23,6 +23,9 @@ drift over the run says how much the machine's load moved); then the files:
 ``breakdown.csv``      where a step's time goes (pose, solver, residual check, read, loop)
 ``prediction_*.csv``   ``enumeration`` with and without its predicted start
                        (:mod:`lcp_basal.bench.prediction`): agreement and breakdown
+``generic*.csv``       the generic LCP solvers and their installed peers (quantecon,
+                       qpsolvers) on Siconos, Murty and random instances
+                       (:mod:`lcp_basal.bench.generic`): per run, and per solver
 ``report.md``          all the tables, with the machine and the date
 ``wp_<case>.png``      work-precision diagram per case
 ``profiles.png``       Dolan--More performance profiles, ``scaling.png`` cost versus N
@@ -74,7 +77,8 @@ FULL = {"run_budget": 60.0, "pair_budgets": {"level": 90.0, "cost": 60.0, "warm"
         "case_budgets": {"adaptive": 60.0},
         "repeats": 3, "scaling_budget": 30.0, "max_step": 2.0}
 #: The parts of a run, in order.
-SWEEPS = ("level", "cost", "warm", "path", "adaptive", "scaling", "breakdown", "prediction")
+SWEEPS = ("level", "cost", "warm", "path", "adaptive", "scaling", "breakdown", "prediction",
+          "generic")
 TAUS = np.logspace(0, 3, 61)
 #: Pairs whose step time is split up in quick mode (all of them in a full run).
 QUICK_BREAKDOWN = (("moving_grid", "enumeration"), ("moving_grid_linear", "osqp"))
@@ -180,6 +184,10 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
         split = breakdown(bd_pairs, steps=5 if quick else 60, budget=cfg["run_budget"])
     if "prediction" in sweeps:
         pred = study(case_list[:1] if quick else case_list, steps=5 if quick else 60)
+    generic_rows, generic_summary = [], []
+    if "generic" in sweeps:
+        from . import generic
+        generic_rows, generic_summary = generic.run(quick, progress=progress)
     say("breakdown done")
     floors1 = {N: floor_mod.measure_floor(N) for N in sizes}
     keys = [c.key for c in case_list]
@@ -202,6 +210,8 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
         "breakdown": split,
         "prediction_agreement": pred["agreement"],
         "prediction_breakdown": pred["breakdown"],
+        "generic": generic_rows,
+        "generic_summary": generic_summary,
     }
     sc_rows, slopes = tables.scaling_table(sc_recs, sc_notes, floor_s)
     summary["scaling"] = sc_rows
@@ -213,7 +223,7 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
     _write_steps(out / "steps.npz", all_recs)
     for name in ("floors", "costs", "warm", "profiles", "scaling", "work_precision",
                  "adaptive", "targets", "breakdown", "prediction_agreement",
-                 "prediction_breakdown"):
+                 "prediction_breakdown", "generic", "generic_summary"):
         tables.write_csv(out / f"{name}.csv", summary[name])
     figs = {}
     if {"path", "level", "adaptive"} & set(sweeps):

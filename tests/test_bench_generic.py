@@ -1,0 +1,59 @@
+"""The generic-solver section of the benchmark (lcp_basal.bench.generic): instances, the
+independent residual, and the summary's shifted geometric means. No timing assertions."""
+
+import math
+
+import numpy as np
+import pytest
+
+from lcp_basal.bench import generic
+
+
+def test_murty_instance_is_murtys_example():
+    M, q = generic.murty(4)
+    assert np.array_equal(M, [[1, 2, 2, 2], [0, 1, 2, 2], [0, 0, 1, 2], [0, 0, 0, 1]])
+    assert np.all(q == -1.0)
+    # its solution is e_n (z = (0, ..., 0, 1)): w = M z + q = (1, 1, 1, 0)
+    z = np.array([0.0, 0.0, 0.0, 1.0])
+    assert generic.residual(M, q, z) == 0.0
+
+
+def test_random_psd_instance_is_psd_and_solvable():
+    M, q = generic.random_psd(40)
+    assert np.allclose(M, M.T) and np.linalg.eigvalsh(M).min() > -1e-10
+    import lcp_basal
+    sol = lcp_basal.solve_lcp(M, q, solver="lemke")
+    assert generic.residual(M, q, sol.z) < 1e-9
+
+
+def test_residual_is_independent_of_the_solver():
+    M, q = np.eye(2), np.array([-1.0, 2.0])
+    assert generic.residual(M, q, np.array([1.0, 0.0])) == 0.0
+    assert generic.residual(M, q, np.array([0.5, 0.0])) == pytest.approx(0.25)
+    assert generic.residual(M, q, np.array([np.nan, 0.0])) == math.inf
+
+
+def test_summary_counts_failures_at_the_time_limit():
+    rows = [{"instance": "a", "solver": "lemke", "success": True, "time_units": 10.0},
+            {"instance": "b", "solver": "lemke", "success": True, "time_units": 30.0},
+            {"instance": "a", "solver": "x", "success": True, "time_units": 20.0},
+            {"instance": "b", "solver": "x", "success": False, "time_units": 1.0}]
+    s = {r["solver"]: r for r in generic.summary(rows)}
+    assert s["lemke"]["success_rate"] == 1.0 and s["x"]["success_rate"] == 0.5
+    # shifted geometric mean, shift 10: sqrt((10+10)(30+10)) - 10
+    assert s["lemke"]["sgm_units"] == pytest.approx(math.sqrt(20 * 40) - 10)
+    assert s["x"]["sgm_units"] == pytest.approx(math.sqrt(30 * (generic.FAIL_UNITS + 10)) - 10)
+    # on the one instance both solve: 20 against 10 units
+    assert s["x"]["common_with_lemke"] == 1 and s["x"]["ratio_to_lemke"] == pytest.approx(2.0)
+
+
+def test_a_quick_run_on_two_tiny_instances(monkeypatch):
+    monkeypatch.setattr(generic, "instances",
+                        lambda quick: [("murty_4", *generic.murty(4)),
+                                       ("psd_6", *generic.random_psd(6))])
+    rows, summ = generic.run(quick=True)
+    lemke = [r for r in rows if r["solver"] == "lemke"]
+    assert len(lemke) == 2 and all(r["success"] for r in lemke)
+    assert all(r["time_units"] > 0 for r in rows)
+    # osqp is only asked about the symmetric PSD instance
+    assert {r["instance"] for r in rows if r["solver"] == "osqp"} == {"psd_6"}
