@@ -27,7 +27,26 @@ At the end the basic solution is *polished*: with ``alpha`` the basic ``z``, the
 when it lowers the natural-map residual. The tableau is refactorised from the basis every
 ``refactor_every`` pivots to bound round-off drift. A QP's answer is further polished on its
 own active set (:meth:`lcp_basal.problems.QP.polish`), which matters for a QP with a singular
-``P`` whose KKT system reaches Lemke through the (larger, worse conditioned) split view.
+``P`` whose KKT system reaches Lemke through the (larger, worse conditioned) split view. The
+polish is skipped when the basic solution is already at round-off (its scaled natural-map
+residual below 16 ulps), where a direct solve cannot improve it.
+
+Compiled pivoting
+-----------------
+The pivots run in :func:`lcp_basal.solvers._lemke_kernel.lemke_kernel`, one function body that
+numba compiles when it is importable (``kernel="auto"``, the default; the compiled code is
+cached on disk by numba, :func:`lcp_basal.solvers._lemke_kernel.compile_stats` says how long
+the first solve of a process spent obtaining it) and that plain Python runs otherwise
+(``kernel="python"``). Both paths make the same pivots with the same tolerances.
+
+The pivot limit
+---------------
+Lemke's method never repeats an almost-complementary basis (lexicographic rule), and there are
+``n 2^(n-1)`` of them, so it ends within ``n 2^(n-1) + 1`` pivots in exact arithmetic. The
+default limit (``max_iter=None``) is that bound, capped at 10^6 (quantecon's default): it never
+stops a run that could still end for n <= 16 (Murty's example needs 2^n pivots). A run that
+reaches the limit ends with :attr:`Status.MAX_ITERATIONS` and a message giving the number of
+pivots made.
 """
 
 from __future__ import annotations
@@ -38,10 +57,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..problems import LCP, MLCP, QP, LinearMCP, is_monotone, lcp_view
-from ..errors import SettingError
+from ..errors import SettingError, SolverUnavailable
+from . import _lemke_kernel as _kernel
 from .base import Solution, Solver, Status
 
-__all__ = ["Lemke"]
+__all__ = ["Lemke", "default_pivot_limit", "MAX_PIVOTS_CAP"]
+
+#: The cap of the default pivot limit (quantecon's default ``max_iter``).
+MAX_PIVOTS_CAP = _kernel.MAX_PIVOTS_CAP
+
+#: ``min(n 2^(n-1) + 1, 10^6)``: the default pivot limit on an LCP of size ``n``.
+default_pivot_limit = _kernel.default_limit
+
+_ALL_ONES = np.empty(0)     # an empty covering vector: the kernel's d = (1, ..., 1)
 
 
 @dataclass(frozen=True)
@@ -53,9 +81,10 @@ class Lemke(Solver):
     tol : float
         The verdict tolerance (:mod:`lcp_basal.verdict`): the scaled natural-map residual a
         SOLVED answer must meet.
-    max_iter : int
-        Maximum number of pivots (Lemke is exponential in the worst case: 2^n - 1 pivots on
-        Murty's example).
+    max_iter : int, optional
+        Maximum number of pivots. Default ``None``: ``min(n 2^(n-1) + 1, 10^6)`` for an LCP
+        (view) of size ``n`` (:func:`default_pivot_limit`; Lemke is exponential in the worst
+        case: 2^n pivots on Murty's example).
     pivot_tol : float
         Entries of the entering column below ``pivot_tol * max|col|`` count as zero.
     tie_tol : float
@@ -67,21 +96,27 @@ class Lemke(Solver):
         which keeps the ``O(n^3)`` refactorisation at the ``O(n^2)`` cost of the pivots).
     mlcp : {"auto", "schur", "split"}
         Reduction of an MLCP (and of a QP's KKT system) to an LCP.
+    kernel : {"auto", "numba", "python"}
+        Where the pivots run: compiled by numba (``"numba"``; refused with an install hint
+        when numba is missing), in plain Python (``"python"``), or compiled when numba is
+        importable and in Python otherwise (``"auto"``). Same pivots and answers either way.
     """
 
     name = "lemke"
     accepts = (LCP, MLCP, LinearMCP, QP)
-    max_iter: int = 10_000
+    max_iter: int | None = None
     pivot_tol: float = 1e-10
     tie_tol: float = 1e-9
     covering: tuple | None = None
     refactor_every: int | None = None
     mlcp: str = "auto"
+    kernel: str = "auto"
 
     def __post_init__(self):
         super().__post_init__()
-        if not (_integer(self.max_iter) and self.max_iter > 0):
-            raise SettingError(f"Lemke.max_iter = {self.max_iter!r} must be a positive integer")
+        if self.max_iter is not None and not (_integer(self.max_iter) and self.max_iter > 0):
+            raise SettingError(f"Lemke.max_iter = {self.max_iter!r} must be a positive integer "
+                               "(or None: min(n 2^(n-1) + 1, 10^6))")
         for k in ("pivot_tol", "tie_tol"):
             v = getattr(self, k)
             if not (_real(v) and 0 < v < 1):
@@ -92,6 +127,9 @@ class Lemke(Solver):
                                "positive integer (or None: max(50, n))")
         if self.mlcp not in ("auto", "schur", "split"):
             raise SettingError(f"Lemke.mlcp = {self.mlcp!r}; choose 'auto', 'schur' or 'split'")
+        if self.kernel not in ("auto", "numba", "python"):
+            raise SettingError(f"Lemke.kernel = {self.kernel!r}; choose 'auto' (numba when it "
+                               "is installed), 'numba' or 'python'")
         if self.covering is not None:
             try:
                 cov = tuple(float(c) for c in np.asarray(self.covering, dtype=float).reshape(-1))
@@ -104,143 +142,88 @@ class Lemke(Solver):
                                    "ones)")
             object.__setattr__(self, "covering", cov)
 
+    def pivot_limit(self, n: int) -> int:
+        """The pivot limit on an LCP of size ``n``: ``max_iter``, or
+        :func:`default_pivot_limit` when it is None."""
+        return _kernel.default_limit(n) if self.max_iter is None else int(self.max_iter)
+
     def _solve(self, problem, warm_start, session) -> Solution:
         t0 = time.perf_counter()
-        view = lcp_view(problem, self.mlcp)
-        lcp = view.problem
+        if type(problem) is LCP:            # the view of an LCP is itself
+            lcp, lift = problem, None
+        else:
+            view = lcp_view(problem, self.mlcp)
+            lcp, lift = view.problem, view.lift
         t1 = time.perf_counter()
-        y, status, message, pivots = self._lemke(lcp)
-        z, info = view.lift(y)
-        if isinstance(problem, QP) and status is Status.SOLVED:
-            z, info["y"] = problem.polish(z, info["y"])     # round-off of a large KKT view
-        info = {**info, "pivots": pivots, "lcp_size": lcp.n}
+        y, status, message, pivots, kernel = self._run(lcp)
+        if lift is None:
+            z, info = y, {}
+        else:
+            z, info = lift(y)
+            if isinstance(problem, QP) and status is Status.SOLVED:
+                z, info["y"] = problem.polish(z, info["y"])     # round-off of a large KKT view
+        info["pivots"] = pivots
+        info["lcp_size"] = lcp.n
+        info["kernel"] = kernel
         return Solution(z=z, status=status, message=message, iterations=pivots,
                         setup_time=t1 - t0, solve_time=time.perf_counter() - t1, info=info)
 
     # ---------------------------------------------------------------------------------------
     def _lemke(self, lcp: LCP):
-        M = lcp.M.toarray() if hasattr(lcp.M, "toarray") else np.asarray(lcp.M, dtype=float)
-        q = lcp.q
+        """``(z, status, message, pivots)`` of Lemke's method on ``lcp`` (no verdict)."""
+        return self._run(lcp)[:4]
+
+    def _run(self, lcp: LCP):
+        M = lcp.M
+        if type(M) is not np.ndarray:
+            M = M.toarray() if hasattr(M, "toarray") else M
+        M = np.asarray(M, dtype=float)          # any layout (the kernel reads it by element)
+        q = np.ascontiguousarray(lcp.q, dtype=float)
         n = q.size
-        if n == 0 or np.all(q >= 0.0):
-            return np.zeros(n), Status.SOLVED, "q >= 0: z = 0 solves", 0
-        d = np.ones(n) if self.covering is None else np.asarray(self.covering, dtype=float)
-        if d.size != n:
-            raise SettingError(f"Lemke.covering has {d.size} entries, but the LCP Lemke solves "
-                               f"has n = {n} rows (an MLCP, box MCP or QP is solved through an "
-                               "LCP view of its own size, lcp_size); pass a covering of length "
-                               f"{n} or None")
-        refactor_every = self.refactor_every or max(50, n)
-        # columns: w_0..w_{n-1}, z_0..z_{n-1}, z0 (index 2n); the system is C x = q
-        C = np.hstack([np.eye(n), -M, -d[:, None]])
-        basis = np.arange(n)                      # w basic
-        Binv = np.eye(n)
-        b = q.copy()
-        # first pivot: z0 enters, the row with the lexicographically smallest [q_i, e_i]/d_i
-        # leaves (makes every row of [b, B^-1] lexicographically positive)
-        r = self._lexmin(np.arange(n), b, Binv, d, self.tie_tol, q)
-        entering = 2 * n
-        pivots = 0
-        while True:
-            col = Binv @ C[:, entering]
-            Binv, b = self._pivot(Binv, b, col, r)
-            leaving = basis[r]
-            basis[r] = entering
-            pivots += 1
-            if pivots % refactor_every == 0:
-                try:
-                    Binv = np.linalg.inv(C[:, basis])
-                except np.linalg.LinAlgError:
-                    return (self._basic_z(basis, b, n), Status.FAILED,
-                            f"the basis after {pivots} pivots is numerically singular (round-off "
-                            "in the tableau); try refactor_every=None or casadi_newton", pivots)
-                b = Binv @ q
-            if leaving == 2 * n:
-                break
-            entering = leaving + n if leaving < n else leaving - n   # the complement enters
-            col = Binv @ C[:, entering]
-            scale = float(np.max(np.abs(col)))
-            rows = np.flatnonzero(col > self.pivot_tol * max(scale, 1e-300))
-            if rows.size == 0:
-                y = self._basic_z(basis, b, n)
-                if is_monotone(M):
-                    return (y, Status.NO_SOLUTION,
-                            "secondary ray: M is positive semidefinite (copositive-plus), so "
-                            "the LCP has no solution", pivots)
-                return (y, Status.FAILED,
-                        "secondary ray (Lemke cannot continue); M is not positive "
-                        "semidefinite, so this does not prove that no solution exists -- try "
-                        "enumeration (small n) or casadi_newton", pivots)
-            if pivots >= self.max_iter:
-                return (self._basic_z(basis, b, n), Status.MAX_ITERATIONS,
-                        f"{pivots} pivots without reaching a solution", pivots)
-            r = self._lexmin(rows, b, Binv, col, self.tie_tol, q)
-        z = self._basic_z(basis, b, n)
-        return self._polish(M, q, z, basis, n), Status.SOLVED, "z0 left the basis", pivots
-
-    @staticmethod
-    def _pivot(Binv, b, col, r):
-        """Pivot on row ``r`` of the column ``col`` (in place; returns the arrays)."""
-        piv = col[r]
-        Binv[r] /= piv
-        b[r] /= piv
-        f = col.copy()
-        f[r] = 0.0
-        Binv -= np.outer(f, Binv[r])
-        b -= f * b[r]
-        return Binv, b
-
-    @staticmethod
-    def _lexmin(rows, b, Binv, denom, tie_tol, q):
-        """Row of ``rows`` minimising ``[b_i, Binv_i] / denom_i`` lexicographically.
-
-        Values within ``tie_tol`` times the size of the minimising row's terms of the minimum are
-        ties, so round-off never decides between rows that are tied in exact arithmetic. The
-        size is per column: for ``b = Binv q`` it is ``(|Binv| |q|)_i / denom_i`` (the terms
-        that make ``b_i``, whatever the units of ``q``: data of size 1e-9 are not all tied),
-        for a column of ``Binv`` it is ``max|Binv_i| / denom_i``. It is that of the minimising
-        row, not of the largest candidate: a row with ``b_i = 1e12`` (``q = [1e11, -6]``) would
-        otherwise make every other row a tie and the choice arbitrary.
-        """
-        cand = np.asarray(rows)
-        absB = np.abs(Binv[cand])
-        bmag = (absB @ np.abs(q)) / denom[cand]
-        mag = absB.max(axis=1) / denom[cand]
-        for j in range(-1, Binv.shape[1]):
-            vals = (b[cand] if j < 0 else Binv[cand, j]) / denom[cand]
-            i = int(np.argmin(vals))
-            width = bmag[i] if j < 0 else mag[i]
-            keep = vals <= vals[i] + tie_tol * max(float(width), 1e-300)
-            cand, mag, bmag = cand[keep], mag[keep], bmag[keep]
-            if cand.size == 1:
-                break
-        return int(cand[0])
-
-    @staticmethod
-    def _basic_z(basis, b, n):
-        z = np.zeros(n)
-        for i, v in enumerate(basis):
-            if n <= v < 2 * n:
-                z[v - n] = max(b[i], 0.0)
-        return z
-
-    def _polish(self, M, q, z, basis, n):
-        alpha = np.array(sorted(v - n for v in basis if n <= v < 2 * n), dtype=int)
-        if alpha.size == 0:
-            return z
-
-        def nat(x):
-            return float(np.max(np.abs(x - np.maximum(x - (M @ x + q), 0.0))))
-
+        if n == 0:
+            return np.zeros(0), Status.SOLVED, "q >= 0: z = 0 solves", 0, "none"
+        if self.covering is None:
+            d = _ALL_ONES                   # the kernel's default: all ones
+        else:
+            d = np.asarray(self.covering, dtype=float)
+            if d.size != n:
+                raise SettingError(f"Lemke.covering has {d.size} entries, but the LCP Lemke "
+                                   f"solves has n = {n} rows (an MLCP, box MCP or QP is solved "
+                                   "through an LCP view of its own size, lcp_size); pass a "
+                                   f"covering of length {n} or None")
         try:
-            Ma = M[np.ix_(alpha, alpha)]
-            za = np.linalg.solve(Ma, -q[alpha])
-            za += np.linalg.solve(Ma, -q[alpha] - Ma @ za)      # one refinement step
-        except np.linalg.LinAlgError:
-            return z
-        zp = np.zeros(n)
-        zp[alpha] = za
-        return zp if nat(zp) < nat(z) else z
+            fn, kernel = _kernel.get(self.kernel)
+        except ImportError as exc:
+            raise SolverUnavailable(f"Lemke(kernel='numba') cannot run: {exc}; pip install "
+                                    "numba (or pass kernel='auto', which runs the pivots in "
+                                    "Python without it)") from exc
+        z = np.empty(n)
+        code, pivots = fn(M, q, d, self.pivot_tol, self.tie_tol, self.refactor_every or 0,
+                          self.max_iter or 0, True, z)
+        pivots = int(pivots)
+        if code == _kernel.SOLVED:
+            return z, Status.SOLVED, "z0 left the basis", pivots, kernel
+        if code == _kernel.TRIVIAL:
+            return z, Status.SOLVED, "q >= 0: z = 0 solves", pivots, kernel
+        if code == _kernel.MAX_ITER:
+            limit = self.pivot_limit(n)
+            how = (f"max_iter = {limit}" if self.max_iter is not None else
+                   f"the default limit min(n 2^(n-1) + 1, 10^6) = {limit} for n = {n}")
+            return (z, Status.MAX_ITERATIONS,
+                    f"{pivots} pivots made without reaching a solution ({how}); pass a larger "
+                    "max_iter", pivots, kernel)
+        if code == _kernel.RAY:
+            if is_monotone(M):
+                return (z, Status.NO_SOLUTION,
+                        "secondary ray: M is positive semidefinite (copositive-plus), so "
+                        "the LCP has no solution", pivots, kernel)
+            return (z, Status.FAILED,
+                    "secondary ray (Lemke cannot continue); M is not positive "
+                    "semidefinite, so this does not prove that no solution exists -- try "
+                    "enumeration (small n) or casadi_newton", pivots, kernel)
+        return (z, Status.FAILED,
+                f"the basis after {pivots} pivots is numerically singular (round-off "
+                "in the tableau); try refactor_every=None or casadi_newton", pivots, kernel)
 
 
 def _integer(v) -> bool:

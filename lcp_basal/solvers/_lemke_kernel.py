@@ -1,0 +1,545 @@
+"""The pivoting kernel of :class:`lcp_basal.solvers.lemke.Lemke`: one function body, compiled by
+numba when it is importable and run by plain Python otherwise.
+
+:func:`lemke_kernel` is the whole of Lemke's method on ``0 <= z ⊥ M z + q >= 0`` (the
+lexicographic ratio test, the pivot tolerance, the periodic refactorisation, the polish; the
+method is described in :mod:`lcp_basal.solvers.lemke`). It is written once. The few primitives
+it calls (:func:`_column`, :func:`_pivot`, :func:`_candidates`, :func:`_lexmin`,
+:func:`_refactor`) are written twice, with the same arithmetic: as whole-array numpy operations
+for the Python path, and as loops (``numba.extending.overload``) for the compiled path, where
+loops are what is fast; :func:`_basic_z` and :func:`_polish` have one body for both. The two
+paths therefore make the same pivots and give the same answer to round-off (the order of the
+sums in a matrix-vector product differs: BLAS there, a fixed order here);
+``tests/test_lemke_compiled.py`` checks it.
+
+State
+-----
+The basis inverse is kept **transposed**, ``BT = (B^-1)'`` (C order), so that every inner loop
+of the compiled path runs over contiguous memory: the entering column ``B^-1 C_e`` is a sum of
+rows of ``BT`` (rows with a zero weight skipped: a sparse ``M`` costs its non-zeros), a pivot
+is one axpy per row of ``BT`` (rows whose pivot-row entry is zero skipped), and the
+lexicographic test reads rows of ``BT`` (columns of ``B^-1``).
+
+Compilation
+-----------
+:func:`get` returns the kernel for ``"numba"`` or ``"python"``; the compiled one is built on
+the first call in a process (numba's on-disk cache, ``cache=True``, makes later processes load
+it instead of compiling it; when no cache directory is writable numba refuses to cache and the
+kernel is compiled without a cache, silently). :func:`compile_stats` reports how long that took
+and whether the cache served it. Nothing here keeps state between solves other than the
+compiled code itself.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+__all__ = ["SOLVED", "TRIVIAL", "MAX_ITER", "RAY", "SINGULAR", "lemke_kernel", "default_limit",
+           "get", "numba_available", "compile_stats", "ROUNDOFF_SKIP", "MAX_PIVOTS_CAP"]
+
+#: Exit codes of :func:`lemke_kernel`.
+SOLVED, TRIVIAL, MAX_ITER, RAY, SINGULAR = 0, 1, 2, 3, 4
+
+#: The cap of the default pivot limit (quantecon's default ``max_iter``).
+MAX_PIVOTS_CAP = 10**6
+
+#: The basic solution is polished only when its scaled natural-map residual (each row relative
+#: to the size of its terms, as the verdict scales it) exceeds this many ulps: below, it is
+#: already at round-off and a direct solve cannot improve it.
+ROUNDOFF_SKIP = 16.0 * np.finfo(float).eps
+
+
+# ---------------------------------------------------------------------------------------------
+# primitives: the numpy form (the Python path); the loop form is registered for numba below
+def _column(BT, M, d, n, e, col):
+    """``col = B^-1 C[:, e]``, the tableau column of variable ``e`` (``w_e``, ``z_{e-n}`` or
+    ``z0``); the columns of ``C`` are ``e_i``, ``-M[:, j]`` and ``-d``."""
+    if e < n:
+        col[:] = BT[e]
+    elif e < 2 * n:
+        col[:] = -(M[:, e - n] @ BT)
+    else:
+        col[:] = -(d @ BT)
+
+
+def _pivot(BT, b, col, r):
+    """Pivot on row ``r`` of ``col`` (in place). Zeroes ``col[r]``."""
+    piv = col[r]
+    BT[:, r] /= piv
+    b[r] /= piv
+    col[r] = 0.0
+    BT -= np.outer(BT[:, r], col)
+    b -= col * b[r]
+
+
+def _candidates(col, pivot_tol, rows):
+    """The rows where ``col > pivot_tol * max|col|`` into ``rows``; returns their number."""
+    thr = pivot_tol * max(float(np.max(np.abs(col))), 1e-300)
+    idx = np.flatnonzero(col > thr)
+    rows[:idx.size] = idx
+    return idx.size
+
+
+def _lexmin(rows, k, b, BT, denom, tie_tol, q, cand, vals):
+    """The row of ``rows[:k]`` minimising ``[b_i, (B^-1)_i] / denom_i`` lexicographically.
+
+    Values within ``tie_tol`` times the size of the minimising row's terms of the minimum are
+    ties, so round-off never decides between rows that are tied in exact arithmetic. The size
+    is per column: for ``b = B^-1 q`` it is ``(|B^-1| |q|)_i / denom_i`` (the terms that make
+    ``b_i``, whatever the units of ``q``: data of size 1e-9 are not all tied); for a column of
+    ``B^-1`` it is ``max|(B^-1)_i| / denom_i``. It is that of the minimising row, not of the
+    largest candidate: a row with ``b_i = 1e12`` (``q = [1e11, -6]``) would otherwise make every
+    other row a tie and the choice arbitrary. Among rows still tied after every column, the
+    first is taken. ``cand`` and ``vals`` are scratch space.
+    """
+    if k == 1:
+        return int(rows[0])
+    c = rows[:k].copy()
+    dn = denom[c]
+    vals = b[c] / dn
+    i = int(np.argmin(vals))
+    width = float(np.abs(BT[:, c[i]]) @ np.abs(q)) / dn[i]
+    keep = vals <= vals[i] + tie_tol * max(width, 1e-300)
+    c, dn = c[keep], dn[keep]
+    j = 0
+    while c.size > 1 and j < BT.shape[0]:
+        vals = BT[j, c] / dn
+        i = int(np.argmin(vals))
+        width = float(np.max(np.abs(BT[:, c[i]]))) / dn[i]
+        keep = vals <= vals[i] + tie_tol * max(width, 1e-300)
+        c, dn = c[keep], dn[keep]
+        j += 1
+    return int(c[0])
+
+
+def _refactor(M, d, basis, q, BT, b):
+    """``BT = (B^-1)'`` and ``b = B^-1 q`` recomputed from the basis; False if ``B`` is
+    numerically singular (LAPACK finds a zero pivot)."""
+    n = q.size
+    CT = np.concatenate((np.eye(n), -M.T, -d.reshape(1, n)))
+    try:
+        inv = np.linalg.inv(CT[basis])
+    except np.linalg.LinAlgError:
+        return False
+    BT[:, :] = inv
+    b[:] = q @ BT
+    return True
+
+
+# ---------------------------------------------------------------------------------------------
+# one body for both paths
+def _basic_z(basis, b, n):
+    """The ``z`` part of the basic solution (clipped at 0)."""
+    z = np.zeros(n)
+    for i in range(n):
+        v = basis[i]
+        if n <= v < 2 * n:
+            z[v - n] = max(b[i], 0.0)
+    return z
+
+
+def _natural(M, q, x):
+    """``max|x - max(x - (Mx + q), 0)|`` and the verdict's scaled form of it (each row divided
+    by ``max(1, |q_i|, (|M||x|)_i)``)."""
+    w = M @ x + q
+    r = np.abs(x - np.maximum(x - w, 0.0))
+    s = np.maximum(np.maximum(np.abs(q), 1.0), np.abs(M) @ np.abs(x))
+    return float(np.max(r)), float(np.max(r / s))
+
+
+def _polish(M, q, z, basis, n):
+    """The polish: with ``alpha`` the basic ``z``, solve ``M[alpha, alpha] z_alpha = -q_alpha``
+    directly (plus one refinement step) and keep it when it lowers the natural-map residual.
+    Skipped when the basic solution is already at round-off (:data:`ROUNDOFF_SKIP`)."""
+    nat_z, scaled_z = _natural(M, q, z)
+    if scaled_z <= ROUNDOFF_SKIP:
+        return z
+    sel = (basis >= n) & (basis < 2 * n)
+    alpha = np.sort(basis[sel] - n)
+    if alpha.size == 0:
+        return z
+    Ma = np.ascontiguousarray(M[alpha][:, alpha])
+    qa = q[alpha]
+    try:
+        za = np.linalg.solve(Ma, -qa)
+        za = za + np.linalg.solve(Ma, -qa - Ma @ za)      # one refinement step
+    except Exception:      # singular (numba cannot name np.linalg.LinAlgError)
+        return z
+    zp = np.zeros(n)
+    zp[alpha] = za
+    if _natural(M, q, zp)[0] < nat_z:
+        return zp
+    return z
+
+
+def default_limit(n):
+    """``min(n 2^(n-1) + 1, 10^6)``: the number of almost-complementary bases plus one, which
+    bounds Lemke's pivots in exact arithmetic (no basis repeats), capped at 10^6."""
+    if n >= 40:
+        return MAX_PIVOTS_CAP
+    return min(n * 2 ** max(n - 1, 0) + 1, MAX_PIVOTS_CAP)
+
+
+def lemke_kernel(M, q, d, pivot_tol, tie_tol, refactor_every, max_iter, polish, z):
+    """Lemke's method with the lexicographic ratio test on ``0 <= z ⊥ M z + q >= 0``.
+
+    Parameters
+    ----------
+    M : (n, n) float64 array, C order
+    q : (n,) float64 array
+    d : (n,) or (0,) float64 array
+        The covering vector ``d > 0``; empty: all ones.
+    pivot_tol, tie_tol : float
+        Entries of the entering column at most ``pivot_tol * max|col|`` count as zero; ratios
+        within ``tie_tol`` (relative, :func:`_lexmin`) of the minimum are ties.
+    refactor_every : int
+        Recompute the basis inverse from the basis after this many pivots; ``<= 0``:
+        ``max(50, n)``.
+    max_iter : int
+        Stop with :data:`MAX_ITER` after this many pivots; ``<= 0``: :func:`default_limit`.
+    polish : bool
+        Polish a solution (:func:`_polish`).
+    z : (n,) float64 array
+        Output: the solution (:data:`SOLVED`, :data:`TRIVIAL`), or the last basic ``z``.
+
+    Returns
+    -------
+    code : int
+        :data:`SOLVED` (z0 left the basis), :data:`TRIVIAL` (``q >= 0``), :data:`MAX_ITER`,
+        :data:`RAY` (secondary ray: the entering column has no positive entry),
+        :data:`SINGULAR` (a refactorisation found the basis singular).
+    pivots : int
+    """
+    n = q.size
+    if np.all(q >= 0.0):
+        z[:] = 0.0
+        return TRIVIAL, 0
+    if d.size == 0:
+        d = np.ones(n)
+    if refactor_every <= 0:
+        refactor_every = max(50, n)
+    if max_iter <= 0:
+        max_iter = default_limit(n)
+    # columns of C: w_0..w_{n-1}, z_0..z_{n-1}, z0 (index 2n); the system is C x = q
+    basis = np.arange(n)            # (i < n: w_i; n <= i < 2n: z_{i-n}; 2n: z0)
+    BT = np.eye(n)                  # (B^-1)' with w basic
+    b = q.copy()
+    col = np.empty(n)
+    rows = np.arange(n)
+    cand = np.empty(n, dtype=np.int64)
+    vals = np.empty(n)
+    # first pivot: z0 enters, the row with the lexicographically smallest [q_i, e_i] / d_i
+    # leaves (makes every row of [b, B^-1] lexicographically positive)
+    r = _lexmin(rows, n, b, BT, d, tie_tol, q, cand, vals)
+    entering = 2 * n
+    _column(BT, M, d, n, entering, col)
+    pivots = 0
+    countdown = refactor_every      # pivots to the next refactorisation (no division per pivot)
+    while True:
+        _pivot(BT, b, col, r)
+        leaving = basis[r]
+        basis[r] = entering
+        pivots += 1
+        countdown -= 1
+        if countdown == 0:
+            countdown = refactor_every
+            if not _refactor(M, d, basis, q, BT, b):
+                z[:] = _basic_z(basis, b, n)
+                return SINGULAR, pivots
+        if leaving == 2 * n:
+            break
+        entering = leaving + n if leaving < n else leaving - n     # the complement enters
+        _column(BT, M, d, n, entering, col)
+        k = _candidates(col, pivot_tol, rows)
+        if k == 0:
+            z[:] = _basic_z(basis, b, n)
+            return RAY, pivots
+        if pivots >= max_iter:
+            z[:] = _basic_z(basis, b, n)
+            return MAX_ITER, pivots
+        r = _lexmin(rows, k, b, BT, col, tie_tol, q, cand, vals)
+    zb = _basic_z(basis, b, n)
+    if polish:
+        zb = _polish(M, q, zb, basis, n)
+    z[:] = zb
+    return SOLVED, pivots
+
+
+# ---------------------------------------------------------------------------------------------
+# the compiled path (numba is imported on the first compiled solve, never by ``import``)
+def numba_available() -> bool:
+    """True if numba imports (imports it)."""
+    return _import_numba() is not None
+
+
+_NUMBA: list = []
+
+
+def _import_numba():
+    if not _NUMBA:
+        try:
+            import numba
+        except Exception:  # noqa: BLE001 - numba missing or broken: the Python path is used
+            numba = None
+        _NUMBA.append(numba)
+    return _NUMBA[0]
+
+
+#: numba options: IEEE division (inf/nan, as numpy, instead of Python's ZeroDivisionError
+#: check on every division)
+_JIT = {"error_model": "numpy"}
+#: ... and, for the primitives that only index arrays (they allocate nothing), no reference
+#: counting: numba otherwise increments and decrements the count of every array argument of
+#: every call, two atomic operations per array, which cost more than the pivot itself at small
+#: n (measured: Murty n = 10, 250 -> 140 ns per pivot). numba's own kernels use the option
+#: (``register_jitable(_nrt=False)``); an allocation there would fail to compile, not run.
+_JIT_NO_ALLOC = {"error_model": "numpy", "_nrt": False}
+
+
+def _register_loops(_overload):
+    """Register the loop forms of the primitives for numba (once per process)."""
+    @_overload(_column, jit_options=_JIT_NO_ALLOC)
+    def _column_loops(BT, M, d, n, e, col):
+        def impl(BT, M, d, n, e, col):
+            if e < n:
+                for i in range(n):
+                    col[i] = BT[e, i]
+            else:
+                for i in range(n):
+                    col[i] = 0.0
+                j = e - n
+                for k in range(n):
+                    vk = M[k, j] if e < 2 * n else d[k]
+                    if vk != 0.0:
+                        for i in range(n):
+                            col[i] -= vk * BT[k, i]
+        return impl
+
+    @_overload(_pivot, jit_options=_JIT_NO_ALLOC)
+    def _pivot_loops(BT, b, col, r):
+        def impl(BT, b, col, r):
+            n = b.size
+            piv = col[r]
+            b[r] /= piv
+            col[r] = 0.0
+            br = b[r]
+            for i in range(n):
+                b[i] -= col[i] * br
+            for k in range(n):
+                g = BT[k, r] / piv
+                BT[k, r] = g
+                if g != 0.0:
+                    for i in range(n):          # col[r] = 0: BT[k, r] stays g
+                        BT[k, i] -= g * col[i]
+        return impl
+
+    @_overload(_candidates, jit_options=_JIT_NO_ALLOC)
+    def _candidates_loops(col, pivot_tol, rows):
+        def impl(col, pivot_tol, rows):
+            scale = 0.0
+            for i in range(col.size):
+                a = abs(col[i])
+                if a > scale:
+                    scale = a
+            thr = pivot_tol * max(scale, 1e-300)
+            k = 0
+            for i in range(col.size):
+                if col[i] > thr:
+                    rows[k] = i
+                    k += 1
+            return k
+        return impl
+
+    @_overload(_lexmin, jit_options=_JIT_NO_ALLOC)
+    def _lexmin_loops(rows, k, b, BT, denom, tie_tol, q, cand, vals):
+        def impl(rows, k, b, BT, denom, tie_tol, q, cand, vals):
+            n = b.size
+            res = rows[0]
+            if k > 1:
+                # column -1: b / denom
+                ib = rows[0]
+                best = b[ib] / denom[ib]
+                vals[0] = best
+                for t in range(1, k):
+                    c = rows[t]
+                    v = b[c] / denom[c]
+                    vals[t] = v
+                    if v < best:
+                        best, ib = v, c
+                width = 0.0
+                for kk in range(n):
+                    width += abs(BT[kk, ib]) * abs(q[kk])
+                width /= denom[ib]
+                thr = best + tie_tol * max(width, 1e-300)
+                m = 0
+                for t in range(k):
+                    if vals[t] <= thr:
+                        cand[m] = rows[t]
+                        m += 1
+                j = 0
+                while m > 1 and j < n:      # ties: the columns of B^-1 in turn
+                    ib = cand[0]
+                    best = BT[j, ib] / denom[ib]
+                    vals[0] = best
+                    for t in range(1, m):
+                        c = cand[t]
+                        v = BT[j, c] / denom[c]
+                        vals[t] = v
+                        if v < best:
+                            best, ib = v, c
+                    width = 0.0
+                    for kk in range(n):
+                        width = max(width, abs(BT[kk, ib]))
+                    width /= denom[ib]
+                    thr = best + tie_tol * max(width, 1e-300)
+                    m2 = 0
+                    for t in range(m):
+                        if vals[t] <= thr:
+                            cand[m2] = cand[t]
+                            m2 += 1
+                    m = m2
+                    j += 1
+                res = cand[0]
+            return res
+        return impl
+
+    @_overload(_refactor, jit_options=_JIT)
+    def _refactor_loops(M, d, basis, q, BT, b):
+        def impl(M, d, basis, q, BT, b):
+            n = q.size
+            CB = np.zeros((n, n))
+            for kk in range(n):
+                v = basis[kk]
+                if v < n:
+                    CB[kk, v] = 1.0
+                elif v < 2 * n:
+                    for i in range(n):
+                        CB[kk, i] = -M[i, v - n]
+                else:
+                    for i in range(n):
+                        CB[kk, i] = -d[i]
+            try:
+                inv = np.linalg.inv(CB)
+            except Exception:     # singular
+                return False
+            for kk in range(n):
+                for i in range(n):
+                    BT[kk, i] = inv[kk, i]
+            for i in range(n):
+                b[i] = 0.0
+            for kk in range(n):
+                qk = q[kk]
+                if qk != 0.0:
+                    for i in range(n):
+                        b[i] += qk * BT[kk, i]
+            return True
+        return impl
+
+    @_overload(_basic_z, jit_options=_JIT)
+    def _basic_z_same(basis, b, n):
+        return _basic_z
+
+    @_overload(default_limit, jit_options=_JIT)
+    def _default_limit_same(n):
+        return default_limit
+
+    @_overload(_natural, jit_options=_JIT_NO_ALLOC)
+    def _natural_loops(M, q, x):
+        def impl(M, q, x):
+            n = q.size
+            nat = 0.0
+            scaled = 0.0
+            for i in range(n):
+                w = 0.0
+                s = 0.0
+                for k in range(n):
+                    xk = x[k]
+                    if xk != 0.0:
+                        w += M[i, k] * xk
+                        s += abs(M[i, k]) * abs(xk)
+                w += q[i]
+                r = abs(x[i] - max(x[i] - w, 0.0))
+                nat = max(nat, r)
+                scaled = max(scaled, r / max(max(abs(q[i]), 1.0), s))
+            return nat, scaled
+        return impl
+
+    @_overload(_polish, jit_options=_JIT)
+    def _polish_same(M, q, z, basis, n):
+        return _polish
+
+
+_LOCK = threading.Lock()
+_COMPILED = None
+_STATS: dict = {}
+_BROKEN: list = []
+
+
+def _compiled():
+    """The numba-compiled :func:`lemke_kernel` (built, or loaded from numba's cache, on the
+    first call in a process)."""
+    global _COMPILED
+    with _LOCK:
+        if _COMPILED is not None:
+            return _COMPILED
+        t0 = time.perf_counter()
+        numba = _import_numba()
+        from numba.extending import overload
+        _register_loops(overload)
+        # one signature: M of any layout (C, or Fortran as the Siconos reader makes it; the
+        # kernel reads M element by element), the vectors contiguous
+        sig = ("Tuple((int64, int64))(float64[:, :], float64[::1], float64[::1], float64, "
+               "float64, int64, int64, boolean, float64[::1])")
+        try:
+            fn = numba.njit(sig, cache=True, **_JIT)(lemke_kernel)
+            cached = True
+        except Exception:  # noqa: BLE001 - no writable cache directory (or an unusable cache
+            # file): compile without a cache
+            fn = numba.njit(sig, cache=False, **_JIT)(lemke_kernel)
+            cached = False
+        M = np.array([[2.0, 1.0], [1.0, 2.0]])
+        fn(M, np.array([-5.0, -6.0]), np.ones(2), 1e-10, 1e-9, 50, 10, True, np.empty(2))
+        stats = fn.stats
+        _STATS.update(
+            numba=numba.__version__, seconds=time.perf_counter() - t0, cache=cached,
+            cache_hit=bool(sum(stats.cache_hits.values())) if cached else False,
+            cache_path=stats.cache_path if cached else None)
+        _COMPILED = fn
+        return fn
+
+
+def get(kind: str = "auto"):
+    """``(kernel, name)``: the compiled kernel for ``"numba"`` (``ImportError`` without
+    numba), the Python one for ``"python"``, the compiled one when numba imports for
+    ``"auto"``."""
+    if _COMPILED is not None and kind != "python":
+        return _COMPILED, "numba"
+    if kind == "python" or (kind == "auto" and (_import_numba() is None or _BROKEN)):
+        return lemke_kernel, "python"
+    if _import_numba() is None:
+        raise ImportError("numba is not importable")
+    if _BROKEN:
+        raise ImportError(f"numba cannot compile the Lemke kernel here: {_BROKEN[0]}")
+    try:
+        return _compiled(), "numba"
+    except Exception as exc:  # noqa: BLE001 - a numba that cannot compile: Python, once said
+        _BROKEN.append(f"{type(exc).__name__}: {exc}")
+        if kind == "numba":
+            raise ImportError(f"numba cannot compile the Lemke kernel here: {_BROKEN[0]}") \
+                from exc
+        import warnings
+        warnings.warn(f"lemke: numba {_import_numba().__version__} cannot compile the pivoting "
+                      f"kernel ({_BROKEN[0]}); the pivots run in Python", RuntimeWarning,
+                      stacklevel=3)
+        return lemke_kernel, "python"
+
+
+def compile_stats() -> dict:
+    """How the compiled kernel was obtained in this process: ``seconds`` (compiling, or loading
+    from the cache, plus the first call), ``cache`` (caching enabled), ``cache_hit`` (loaded
+    from numba's on-disk cache), ``cache_path``, ``numba`` (version); empty before the first
+    compiled solve."""
+    return dict(_STATS)
