@@ -1,16 +1,21 @@
 """The pivoting kernel of :class:`lcp_basal.solvers.lemke.Lemke`: one function body, compiled by
 numba when it is importable and run by plain Python otherwise.
 
-:func:`lemke_kernel` is the whole of Lemke's method on ``0 <= z ⊥ M z + q >= 0`` (the
-lexicographic ratio test, the pivot tolerance, the periodic refactorisation, the polish; the
-method is described in :mod:`lcp_basal.solvers.lemke`). It is written once. The few primitives
-it calls (:func:`_column`, :func:`_pivot`, :func:`_candidates`, :func:`_lexmin`,
-:func:`_refactor`) are written twice, with the same arithmetic: as whole-array numpy operations
-for the Python path, and as loops (``numba.extending.overload``) for the compiled path, where
-loops are what is fast; :func:`_basic_z` and :func:`_polish` have one body for both. The two
-paths therefore make the same pivots and give the same answer to round-off (the order of the
-sums in a matrix-vector product differs: BLAS there, a fixed order here);
-``tests/test_lemke_compiled.py`` checks it.
+:func:`lemke_kernel` is the whole of Lemke's pivoting on ``0 <= z ⊥ M z + q >= 0`` (the
+lexicographic ratio test, the pivot tolerance, the covering vector, the periodic
+refactorisation; the method is described in :mod:`lcp_basal.solvers.lemke`). It is written
+once. The few primitives it calls (:func:`_column`, :func:`_pivot`, :func:`_candidates`,
+:func:`_lexmin`, :func:`_refactor`, :func:`_natural`) are written twice, with the same
+arithmetic: as whole-array numpy operations for the Python path, and as loops
+(``numba.extending.overload``) for the compiled path, where loops are what is fast;
+:func:`_basic_z` and :func:`default_limit` have one body for both. The two paths therefore
+make the same pivots and give the same answer to round-off (the order of the sums in a
+matrix-vector product differs: BLAS there, a fixed order here); ``tests/test_lemke_compiled.py``
+checks it.
+
+The polish (:func:`polish`, numpy, the same for both paths) runs after the kernel, and only
+when the kernel says so (:data:`POLISH`: the basic solution is not at round-off). It is not
+compiled: it is rarely needed, and LAPACK's solve in numba would double the compile time.
 
 State
 -----
@@ -37,11 +42,12 @@ import time
 
 import numpy as np
 
-__all__ = ["SOLVED", "TRIVIAL", "MAX_ITER", "RAY", "SINGULAR", "lemke_kernel", "default_limit",
-           "get", "numba_available", "compile_stats", "ROUNDOFF_SKIP", "MAX_PIVOTS_CAP"]
+__all__ = ["SOLVED", "TRIVIAL", "MAX_ITER", "RAY", "SINGULAR", "POLISH", "lemke_kernel",
+           "polish", "default_limit", "get", "numba_available", "compile_stats",
+           "ROUNDOFF_SKIP", "MAX_PIVOTS_CAP"]
 
 #: Exit codes of :func:`lemke_kernel`.
-SOLVED, TRIVIAL, MAX_ITER, RAY, SINGULAR = 0, 1, 2, 3, 4
+SOLVED, TRIVIAL, MAX_ITER, RAY, SINGULAR, POLISH = 0, 1, 2, 3, 4, 5
 
 #: The cap of the default pivot limit (quantecon's default ``max_iter``).
 MAX_PIVOTS_CAP = 10**6
@@ -150,23 +156,22 @@ def _natural(M, q, x):
     return float(np.max(r)), float(np.max(r / s))
 
 
-def _polish(M, q, z, basis, n):
-    """The polish: with ``alpha`` the basic ``z``, solve ``M[alpha, alpha] z_alpha = -q_alpha``
-    directly (plus one refinement step) and keep it when it lowers the natural-map residual.
-    Skipped when the basic solution is already at round-off (:data:`ROUNDOFF_SKIP`)."""
-    nat_z, scaled_z = _natural(M, q, z)
-    if scaled_z <= ROUNDOFF_SKIP:
-        return z
+def polish(M, q, z, basis):
+    """The polish of a solution (numpy, for both paths, after :data:`POLISH`): with ``alpha``
+    the basic ``z``, solve ``M[alpha, alpha] z_alpha = -q_alpha`` directly (plus one refinement
+    step) and keep it when it lowers the natural-map residual."""
+    n = q.size
+    nat_z = _natural(M, q, z)[0]
     sel = (basis >= n) & (basis < 2 * n)
     alpha = np.sort(basis[sel] - n)
     if alpha.size == 0:
         return z
-    Ma = np.ascontiguousarray(M[alpha][:, alpha])
+    Ma = M[np.ix_(alpha, alpha)]
     qa = q[alpha]
     try:
         za = np.linalg.solve(Ma, -qa)
-        za = za + np.linalg.solve(Ma, -qa - Ma @ za)      # one refinement step
-    except Exception:      # singular (numba cannot name np.linalg.LinAlgError)
+        za += np.linalg.solve(Ma, -qa - Ma @ za)      # one refinement step
+    except np.linalg.LinAlgError:
         return z
     zp = np.zeros(n)
     zp[alpha] = za
@@ -183,7 +188,7 @@ def default_limit(n):
     return min(n * 2 ** max(n - 1, 0) + 1, MAX_PIVOTS_CAP)
 
 
-def lemke_kernel(M, q, d, pivot_tol, tie_tol, refactor_every, max_iter, polish, z):
+def lemke_kernel(M, q, d, pivot_tol, tie_tol, refactor_every, max_iter, z, basis):
     """Lemke's method with the lexicographic ratio test on ``0 <= z ⊥ M z + q >= 0``.
 
     Parameters
@@ -200,20 +205,25 @@ def lemke_kernel(M, q, d, pivot_tol, tie_tol, refactor_every, max_iter, polish, 
         ``max(50, n)``.
     max_iter : int
         Stop with :data:`MAX_ITER` after this many pivots; ``<= 0``: :func:`default_limit`.
-    polish : bool
-        Polish a solution (:func:`_polish`).
     z : (n,) float64 array
-        Output: the solution (:data:`SOLVED`, :data:`TRIVIAL`), or the last basic ``z``.
+        Output: the solution (:data:`SOLVED`, :data:`POLISH`, :data:`TRIVIAL`), or the last
+        basic ``z``.
+    basis : (n,) int64 array
+        Output: the last basis (``i < n``: ``w_i``; ``n <= i < 2n``: ``z_{i-n}``; ``2n``:
+        ``z0``).
 
     Returns
     -------
     code : int
-        :data:`SOLVED` (z0 left the basis), :data:`TRIVIAL` (``q >= 0``), :data:`MAX_ITER`,
+        :data:`SOLVED` (z0 left the basis; the basic solution is at round-off: its scaled
+        natural-map residual is at most :data:`ROUNDOFF_SKIP`), :data:`POLISH` (z0 left the
+        basis; :func:`polish` the answer), :data:`TRIVIAL` (``q >= 0``), :data:`MAX_ITER`,
         :data:`RAY` (secondary ray: the entering column has no positive entry),
         :data:`SINGULAR` (a refactorisation found the basis singular).
     pivots : int
     """
     n = q.size
+    basis[:] = np.arange(n)         # (i < n: w_i; n <= i < 2n: z_{i-n}; 2n: z0)
     if np.all(q >= 0.0):
         z[:] = 0.0
         return TRIVIAL, 0
@@ -224,7 +234,6 @@ def lemke_kernel(M, q, d, pivot_tol, tie_tol, refactor_every, max_iter, polish, 
     if max_iter <= 0:
         max_iter = default_limit(n)
     # columns of C: w_0..w_{n-1}, z_0..z_{n-1}, z0 (index 2n); the system is C x = q
-    basis = np.arange(n)            # (i < n: w_i; n <= i < 2n: z_{i-n}; 2n: z0)
     BT = np.eye(n)                  # (B^-1)' with w basic
     b = q.copy()
     col = np.empty(n)
@@ -261,11 +270,10 @@ def lemke_kernel(M, q, d, pivot_tol, tie_tol, refactor_every, max_iter, polish, 
             z[:] = _basic_z(basis, b, n)
             return MAX_ITER, pivots
         r = _lexmin(rows, k, b, BT, col, tie_tol, q, cand, vals)
-    zb = _basic_z(basis, b, n)
-    if polish:
-        zb = _polish(M, q, zb, basis, n)
-    z[:] = zb
-    return SOLVED, pivots
+    z[:] = _basic_z(basis, b, n)
+    if _natural(M, q, z)[1] <= ROUNDOFF_SKIP:
+        return SOLVED, pivots
+    return POLISH, pivots
 
 
 # ---------------------------------------------------------------------------------------------
@@ -467,9 +475,6 @@ def _register_loops(_overload):
             return nat, scaled
         return impl
 
-    @_overload(_polish, jit_options=_JIT)
-    def _polish_same(M, q, z, basis, n):
-        return _polish
 
 
 _LOCK = threading.Lock()
@@ -492,7 +497,7 @@ def _compiled():
         # one signature: M of any layout (C, or Fortran as the Siconos reader makes it; the
         # kernel reads M element by element), the vectors contiguous
         sig = ("Tuple((int64, int64))(float64[:, :], float64[::1], float64[::1], float64, "
-               "float64, int64, int64, boolean, float64[::1])")
+               "float64, int64, int64, float64[::1], int64[::1])")
         try:
             fn = numba.njit(sig, cache=True, **_JIT)(lemke_kernel)
             cached = True
@@ -501,7 +506,8 @@ def _compiled():
             fn = numba.njit(sig, cache=False, **_JIT)(lemke_kernel)
             cached = False
         M = np.array([[2.0, 1.0], [1.0, 2.0]])
-        fn(M, np.array([-5.0, -6.0]), np.ones(2), 1e-10, 1e-9, 50, 10, True, np.empty(2))
+        fn(M, np.array([-5.0, -6.0]), np.ones(2), 1e-10, 1e-9, 50, 10, np.empty(2),
+           np.empty(2, dtype=np.int64))
         stats = fn.stats
         _STATS.update(
             numba=numba.__version__, seconds=time.perf_counter() - t0, cache=cached,

@@ -198,11 +198,15 @@ class Lemke(Solver):
                                     "numba (or pass kernel='auto', which runs the pivots in "
                                     "Python without it)") from exc
         z = np.empty(n)
+        basis = np.empty(n, dtype=np.int64)
         code, pivots = fn(M, q, d, self.pivot_tol, self.tie_tol, self.refactor_every or 0,
-                          self.max_iter or 0, True, z)
+                          self.max_iter or 0, z, basis)
         pivots = int(pivots)
         if code == _kernel.SOLVED:
             return z, Status.SOLVED, "z0 left the basis", pivots, kernel
+        if code == _kernel.POLISH:
+            return (_kernel.polish(M, q, z, basis), Status.SOLVED, "z0 left the basis",
+                    pivots, kernel)
         if code == _kernel.TRIVIAL:
             return z, Status.SOLVED, "q >= 0: z = 0 solves", pivots, kernel
         if code == _kernel.MAX_ITER:
