@@ -28,8 +28,10 @@ PAIRS: dict[tuple[str, str | None], str] = {
     ("moving_grid_linear", "casadi_newton"): WORKS,
     ("moving_grid_linear", "osqp"): WORKS,
     ("moving_grid_linear", "cvxpy"): WORKS,
+    ("moving_grid_linear", "qpsolvers"): WORKS,
     ("fixed_grid", "osqp"): WORKS,
     ("fixed_grid", "cvxpy"): WORKS,
+    ("fixed_grid", "qpsolvers"): WORKS,
     ("fixed_grid", "casadi_newton"): WORKS,
     ("fixed_grid", "lemke"): (
         "lemke ray-terminates by pivot round-off on the floor-bound steps of "

@@ -101,11 +101,6 @@ def test_josephy_with_inner_qpsolvers_agrees_with_inner_osqp():
             _assert_agrees(res, ref, tol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "josephy's psd_view='auto' builds the symmetric PSD view only for the inner solvers named in "
-    "lcp_basal.solvers.josephy._PSD_INNER (osqp, cvxpy); 'qpsolvers' is not there, so a brittle "
-    "bed's non-symmetric reduced LCP reaches qpsolvers without a QP view and is refused "
-    "(pass psd_view='always')"))
 def test_josephy_inner_qpsolvers_with_the_automatic_psd_view():
     res = lcp_basal.simulate("trento-brittle-start", "moving_grid", "josephy",
                              solver_options={"inner": "qpsolvers"}, cells=32, t_end=0.08,

@@ -58,9 +58,15 @@ def _josephy(tol):
     return {"tol": tol}
 
 
+def _qpsolvers(tol):
+    # the backends' own eps defaults are set to reach the verdict (qpsolvers_._DEFAULT_EPS)
+    return {"tol": tol}
+
+
 #: Solver options that implement an accuracy level ``tol``.
 LEVEL_OPTIONS = {"enumeration": _enumeration, "lemke": _lemke, "casadi_newton": _casadi,
-                 "osqp": _osqp, "cvxpy": _cvxpy, "josephy": _josephy}
+                 "osqp": _osqp, "cvxpy": _cvxpy, "josephy": _josephy,
+                 "qpsolvers": _qpsolvers}
 
 #: The baseline's joint refinement (epsilon, rtol = atol) along the sweep: the k-th point of a
 #: work-precision path (whose k-th grid it shares) uses the k-th entry. The sixth is the

@@ -250,7 +250,7 @@ INNER_DEFAULTS = MappingProxyType({
 })
 
 #: Inner solvers that need a symmetric positive semidefinite view (``psd_view="auto"``).
-_PSD_INNER = frozenset({"osqp", "cvxpy"})
+_PSD_INNER = frozenset({"osqp", "cvxpy", "qpsolvers"})
 
 #: Largest bandwidth ``l + u`` for which the free block is solved as a band matrix.
 _BAND_MAX = 16
