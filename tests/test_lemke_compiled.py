@@ -173,12 +173,13 @@ def test_numba_is_imported_only_by_a_compiled_solve():
 
 @needs_data
 @pytest.mark.parametrize("path", LCP_FILES, ids=lambda p: p.stem)
-def test_siconos_instances(compiled, path):
+def test_siconos_instances(path):
     from lcp_basal.siconos import read_siconos
     p = read_siconos(path)
-    a, b = _agree(np.asarray(p.M, dtype=float), p.q)
     sol = Lemke().solve(p)                        # default settings, the problem as read
-    assert sol.iterations == a.iterations
+    if K.numba_available():                       # (without numba: the Python path only)
+        a, _ = _agree(np.asarray(p.M, dtype=float), p.q)
+        assert sol.iterations == a.iterations
     if path.stem in NOT_SOLVED:
         assert sol.status is not Status.SOLVED, NOT_SOLVED[path.stem]
     else:
