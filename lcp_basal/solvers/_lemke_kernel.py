@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import threading
 import time
+from types import MappingProxyType
 
 import numpy as np
 
@@ -283,6 +284,10 @@ def numba_available() -> bool:
     return _import_numba() is not None
 
 
+# The compiled code of this pure function, per process (the numba module, the compiled kernel,
+# how it was obtained, why it could not be): a code cache, not solver state -- it holds nothing
+# of any problem or run and changes no result (tests/test_lemke_compiled.py checks the compiled
+# and Python paths agree pivot for pivot); tests/test_sessions.py lists these names as such.
 _NUMBA: list = []
 
 
@@ -298,18 +303,18 @@ def _import_numba():
 
 #: numba options: IEEE division (inf/nan, as numpy, instead of Python's ZeroDivisionError
 #: check on every division)
-_JIT = {"error_model": "numpy"}
+_JIT = MappingProxyType({"error_model": "numpy"})
 #: ... and, for the primitives that only index arrays (they allocate nothing), no reference
 #: counting: numba otherwise increments and decrements the count of every array argument of
 #: every call, two atomic operations per array, which cost more than the pivot itself at small
 #: n (measured: Murty n = 10, 250 -> 140 ns per pivot). numba's own kernels use the option
 #: (``register_jitable(_nrt=False)``); an allocation there would fail to compile, not run.
-_JIT_NO_ALLOC = {"error_model": "numpy", "_nrt": False}
+_JIT_NO_ALLOC = MappingProxyType({"error_model": "numpy", "_nrt": False})
 
 
 def _register_loops(_overload):
     """Register the loop forms of the primitives for numba (once per process)."""
-    @_overload(_column, jit_options=_JIT_NO_ALLOC)
+    @_overload(_column, jit_options=dict(_JIT_NO_ALLOC))
     def _column_loops(BT, M, d, n, e, col):
         def impl(BT, M, d, n, e, col):
             if e < n:
@@ -326,7 +331,7 @@ def _register_loops(_overload):
                             col[i] -= vk * BT[k, i]
         return impl
 
-    @_overload(_pivot, jit_options=_JIT_NO_ALLOC)
+    @_overload(_pivot, jit_options=dict(_JIT_NO_ALLOC))
     def _pivot_loops(BT, b, col, r):
         def impl(BT, b, col, r):
             n = b.size
@@ -344,7 +349,7 @@ def _register_loops(_overload):
                         BT[k, i] -= g * col[i]
         return impl
 
-    @_overload(_candidates, jit_options=_JIT_NO_ALLOC)
+    @_overload(_candidates, jit_options=dict(_JIT_NO_ALLOC))
     def _candidates_loops(col, pivot_tol, rows):
         def impl(col, pivot_tol, rows):
             scale = 0.0
@@ -361,7 +366,7 @@ def _register_loops(_overload):
             return k
         return impl
 
-    @_overload(_lexmin, jit_options=_JIT_NO_ALLOC)
+    @_overload(_lexmin, jit_options=dict(_JIT_NO_ALLOC))
     def _lexmin_loops(rows, k, b, BT, denom, tie_tol, q, cand, vals):
         def impl(rows, k, b, BT, denom, tie_tol, q, cand, vals):
             n = b.size
@@ -414,7 +419,7 @@ def _register_loops(_overload):
             return res
         return impl
 
-    @_overload(_refactor, jit_options=_JIT)
+    @_overload(_refactor, jit_options=dict(_JIT))
     def _refactor_loops(M, d, basis, q, BT, b):
         def impl(M, d, basis, q, BT, b):
             n = q.size
@@ -446,15 +451,15 @@ def _register_loops(_overload):
             return True
         return impl
 
-    @_overload(_basic_z, jit_options=_JIT)
+    @_overload(_basic_z, jit_options=dict(_JIT))
     def _basic_z_same(basis, b, n):
         return _basic_z
 
-    @_overload(default_limit, jit_options=_JIT)
+    @_overload(default_limit, jit_options=dict(_JIT))
     def _default_limit_same(n):
         return default_limit
 
-    @_overload(_natural, jit_options=_JIT_NO_ALLOC)
+    @_overload(_natural, jit_options=dict(_JIT_NO_ALLOC))
     def _natural_loops(M, q, x):
         def impl(M, q, x):
             n = q.size
