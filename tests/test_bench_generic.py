@@ -12,10 +12,12 @@ from lcp_basal.bench import generic
 def test_murty_instance_is_murtys_example():
     M, q = generic.murty(4)
     assert np.array_equal(M, [[1, 2, 2, 2], [0, 1, 2, 2], [0, 0, 1, 2], [0, 0, 0, 1]])
-    assert np.all(q == -1.0)
-    # its solution is e_n (z = (0, ..., 0, 1)): w = M z + q = (1, 1, 1, 0)
-    z = np.array([0.0, 0.0, 0.0, 1.0])
-    assert generic.residual(M, q, z) == 0.0
+    assert np.array_equal(q, [-30.0, -28.0, -24.0, -16.0])
+    import lcp_basal
+    for n in (4, 6, 8):
+        sol = lcp_basal.solve_lcp(*generic.murty(n), solver="lemke")
+        assert generic.residual(*generic.murty(n), sol.z) < 1e-12
+        assert sol.iterations >= 2 ** (n - 1)  # exponential, as the example is built to be
 
 
 def test_random_psd_instance_is_psd_and_solvable():

@@ -54,10 +54,12 @@ def _data_folder():
 
 
 def murty(n: int):
-    """Murty's example: ``M`` upper triangular with ones on the diagonal and twos above it,
-    ``q = -1``: Lemke takes ``2^n - 1`` pivots."""
+    """Murty's example (Murty 1978): ``M`` upper triangular with ones on the diagonal and twos
+    above it, ``q_i = -(2^(n+1) - 2^i)``: Lemke's method with the covering vector of ones takes
+    ``2^n`` pivots (with ``q = -1`` the same ``M`` takes one)."""
     M = np.eye(n) + 2.0 * np.triu(np.ones((n, n)), 1)
-    return M, -np.ones(n)
+    q = -np.array([2.0 ** (n + 1) - 2.0 ** i for i in range(1, n + 1)])
+    return M, q
 
 
 def random_p_matrix(n: int, seed: int = 0):
