@@ -431,7 +431,6 @@ class QPSolvers(Solver):
         return opts
 
     def _solve(self, problem, warm_start, session) -> Solution:
-        import scipy.sparse as sp  # noqa: F401 - conversion needs it
         t0 = time.perf_counter()
         qps = session.store.get("qpsolvers")
         if qps is None:   # a session emptied by a failed solve
