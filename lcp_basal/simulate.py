@@ -114,8 +114,8 @@ def simulate(scene: Scene | str, formulation="moving_grid", solver=None, *,
     tols = None
     if rtol is not None or atol is not None:
         tols = limits.check_tolerances(rtol, atol)
-        if dt is None:
-            dt = min(run.dt, t_end)
+        if not dt_given:  # the scene's dt is only the first step tried
+            dt = min(dt, t_end)
     limits.check_run(scene, t_end=t_end, dt=dt, cells=run.cells if cells is None else cells,
                      max_steps=max_steps, n_save=len(save_times), adaptive=tols is not None)
     with contextlib.ExitStack() as stack:

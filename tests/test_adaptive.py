@@ -294,3 +294,12 @@ def test_a_long_step_to_a_spurious_arrest_is_not_taken():
     t_ref = [e.t for e in ref.events if e.after == "rest"]
     assert len(t_a) == len(t_ref) == 1
     assert abs(t_a[0] / t_ref[0] - 1.0) < 0.01
+
+
+def test_an_adaptive_run_shorter_than_the_scenes_dt_is_not_refused():
+    """With rtol the scene's dt is only the first step tried: a run shorter than it runs (with
+    fixed steps the same t_end is refused: dt > t_end)."""
+    res = lcp_basal.simulate(STOP, t_end=0.001, rtol=1e-3, cells=20, save_times=())
+    assert res.success and res.t[-1] == 0.001
+    with pytest.raises(SceneError, match="longer than t_end"):
+        lcp_basal.simulate(STOP, t_end=0.001, cells=20, save_times=())
