@@ -217,3 +217,19 @@ def test_qp_residuals_are_its_kkt_mlcp_residuals(sparse, small, monkeypatch):
             ref = qp.as_mlcp().residuals(qp.kkt_vector(x, yy))
             for k in ("natural", "feasibility", "complementarity", "equations", "scaled"):
                 assert getattr(got, k) == pytest.approx(getattr(ref, k), rel=1e-12, abs=1e-14)
+
+
+def test_the_mcp_view_of_an_lcp_equals_the_checked_constructor():
+    """LCP.as_mcp() builds its LinearMCP from the LCP's already-checked data without checking
+    it again; it must be the same problem the constructor builds."""
+    from lcp_basal.problems import LCP, LinearMCP
+    M, q = np.array([[2.0, 1.0], [0.5, 3.0]]), np.array([-1.0, 2.0])
+    a = LCP(M, q, x0=[0.5, 0.0]).as_mcp()
+    b = LinearMCP(M, q, 0.0, np.inf, x0=[0.5, 0.0])
+    assert set(vars(a)) == set(vars(b))
+    for k in ("M", "q", "lb", "ub", "x0"):
+        assert np.array_equal(getattr(a, k), getattr(b, k)) and \
+            getattr(a, k).dtype == getattr(b, k).dtype
+    z = np.array([0.5, 0.0])
+    assert np.array_equal(a.F(z), b.F(z))
+    assert a.residuals(z).scaled == b.residuals(z).scaled

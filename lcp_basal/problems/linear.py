@@ -42,6 +42,19 @@ class LinearMCP(MCP):
         lb, ub = checks.bounds(lb, ub, n)
         super().__init__(self._F, lb, ub, jac=self._jac, x0=x0)
 
+    @classmethod
+    def _from_checked(cls, M, q, lb, ub, x0=None) -> "LinearMCP":
+        """A LinearMCP from data its caller has already checked (``M`` square and finite, ``q``
+        and ``x0`` finite vectors of its size, ``lb <= ub`` vectors): the MCP view of an
+        :class:`LCP`. The same object as the constructor builds, without checking the data a
+        second time (that was 60 of the 170 us of a 2 x 2 ``solve_lcp`` call)."""
+        self = cls.__new__(cls)
+        self.M, self.q = M, q
+        self.lb, self.ub = lb, ub
+        self.F, self.jac = self._F, self._jac
+        self.x0, self.scale = x0, None
+        return self
+
     def _F(self, z):
         return self.M @ np.asarray(z, dtype=float) + self.q
 
@@ -106,7 +119,9 @@ class LCP:
     def as_mcp(self) -> LinearMCP:
         """The MCP view ``0 <= z ⊥ Mz + q`` (bounds ``[0, inf)``)."""
         if self._mcp is None:
-            self._mcp = LinearMCP(self.M, self.q, 0.0, np.inf, x0=self.x0)
+            n = self.n
+            self._mcp = LinearMCP._from_checked(self.M, self.q, np.zeros(n), np.full(n, np.inf),
+                                                x0=self.x0)
         return self._mcp
 
     def residuals(self, z) -> Residuals:
