@@ -39,7 +39,8 @@ from ..errors import SettingError, UnsupportedProblem
 from ..problems import Residuals
 from ..verdict import VERDICT_TOL, judge
 
-__all__ = ["Status", "Solution", "Solver", "Session", "WarmStart", "starting_point"]
+__all__ = ["Status", "Solution", "Solver", "Session", "WarmStart", "starting_point",
+           "option_pairs"]
 
 
 class Status(enum.Enum):
@@ -263,3 +264,21 @@ def starting_point(problem, mcp, warm_start: WarmStart | None) -> np.ndarray:
     if z0 is None or np.size(z0) != mcp.n or not np.all(np.isfinite(z0)):
         z0 = np.zeros(mcp.n)
     return np.clip(np.asarray(z0, dtype=float).reshape(-1), mcp.lb, mcp.ub)
+
+
+def option_pairs(value, label: str, what: str = "") -> tuple:
+    """A plugin's pass-through options as sorted-by-name ``(name, value)`` pairs (hashable, so
+    the settings dataclass stays frozen and comparable): a dict, or an iterable of pairs.
+
+    ``label`` names the setting in the error (``"CVXPY.options"``), ``what`` says what the
+    pairs are (appended to the message). Anything else is refused with
+    :class:`~lcp_basal.errors.SettingError`.
+    """
+    opts = value
+    if isinstance(opts, dict):
+        opts = tuple(sorted(opts.items()))
+    try:
+        return tuple((k, v) for k, v in opts)
+    except (TypeError, ValueError):
+        raise SettingError(f"{label} = {value!r} must be a dict or (name, value) pairs"
+                           + (f" {what}" if what else "")) from None

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import SettingError, SolverUnavailable
 from ..problems import LCP, MLCP, QP, LinearMCP, qp_view
-from .base import Solution, Solver, Status
+from .base import Solution, Solver, Status, option_pairs
 from .osqp_ import quiet_stdout
 
 __all__ = ["CVXPY"]
@@ -209,14 +209,7 @@ class CVXPY(Solver):
             raise SettingError(f"CVXPY.backend = {self.backend!r} must be a CVXPY solver name "
                              "such as 'CLARABEL' or 'OSQP'")
         object.__setattr__(self, "backend", self.backend.upper())
-        opts = self.options
-        if isinstance(opts, dict):
-            opts = tuple(sorted(opts.items()))
-        try:
-            opts = tuple((str(k), v) for k, v in opts)
-        except (TypeError, ValueError):
-            raise SettingError(f"CVXPY.options = {self.options!r} must be a dict or (name, value) "
-                             "pairs") from None
+        opts = tuple((str(k), v) for k, v in option_pairs(self.options, "CVXPY.options"))
         object.__setattr__(self, "options", opts)
         if self.parameters not in ("auto", "always", "never"):
             raise SettingError(f"CVXPY.parameters = {self.parameters!r}; choose 'auto', 'always' "

@@ -236,7 +236,7 @@ import numpy as np
 from ..errors import LcpBasalError, PluginError, SettingError, UnsupportedProblem
 from ..problems import LCP, MCP, MLCP, QP, LinearMCP, mcp_view
 from ..problems import checks
-from .base import Solution, Solver, Status, WarmStart, starting_point
+from .base import Solution, Solver, Status, WarmStart, option_pairs, starting_point
 from .casadi_newton import Box as _Box  # index classes and the merit maps Phi
 
 __all__ = ["Josephy", "INNER_DEFAULTS", "condense", "Condensed", "psd_view", "PSDView",
@@ -907,14 +907,8 @@ class Josephy(Solver):
         if not isinstance(self.use_restarts, (bool, np.bool_)):
             raise SettingError(f"Josephy.use_restarts = {self.use_restarts!r} must be True or "
                                "False")
-        opts = self.inner_options
-        if isinstance(opts, dict):
-            opts = tuple(sorted(opts.items()))
-        try:
-            opts = tuple((k, v) for k, v in opts)
-        except (TypeError, ValueError):
-            raise SettingError(f"Josephy.inner_options = {self.inner_options!r} must be a dict "
-                               "or (name, value) pairs of the inner solver's settings") from None
+        opts = option_pairs(self.inner_options, "Josephy.inner_options",
+                            "of the inner solver's settings")
         if not all(isinstance(k, str) for k, _ in opts):
             raise SettingError(f"Josephy.inner_options = {self.inner_options!r}: every name "
                                "must be a string (a field of the inner solver)")

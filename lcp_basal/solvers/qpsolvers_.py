@@ -77,7 +77,7 @@ import numpy as np
 
 from ..errors import SettingError, SolverUnavailable, UnsupportedProblem
 from ..problems import LCP, MLCP, QP, LinearMCP, qp_view
-from .base import Session, Solution, Solver, Status
+from .base import Session, Solution, Solver, Status, option_pairs
 from .osqp_ import quiet_stdout
 
 __all__ = ["QPSolvers", "BACKENDS", "EXTRAS"]
@@ -369,15 +369,8 @@ class QPSolvers(Solver):
             raise SettingError(f"QPSolvers.backend = {self.backend!r} is not a qpsolvers solver; "
                                f"choose one of {sorted(BACKENDS)} (e.g. backend='piqp')")
         object.__setattr__(self, "backend", b)
-        opts = self.options
-        if isinstance(opts, dict):
-            opts = tuple(sorted(opts.items()))
-        try:
-            opts = tuple((k, v) for k, v in opts)
-        except (TypeError, ValueError):
-            raise SettingError(f"QPSolvers.options = {self.options!r} must be a dict or "
-                               "(name, value) pairs of backend options, e.g. "
-                               "{'eps_abs': 1e-8}") from None
+        opts = option_pairs(self.options, "QPSolvers.options",
+                            "of backend options, e.g. {'eps_abs': 1e-8}")
         if not all(isinstance(k, str) and k.isidentifier() for k, _ in opts):
             raise SettingError(f"QPSolvers.options = {self.options!r}: every name must be a "
                                "backend option name (a string such as 'eps_abs')")
