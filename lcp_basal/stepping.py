@@ -273,7 +273,6 @@ class AdaptiveSteps:
         self.save_times = {float(t) for t in save_times}
         self.first_step, self.max_step, self.max_steps = first_step, max_step, max_steps
         self.events: list[Event] = []
-        self.rejected = 0
         self.bar_total, self.bar_unit = t_end, "s"
 
     # -- the error norm ------------------------------------------------------------------------
@@ -414,7 +413,6 @@ class AdaptiveSteps:
 
     def _reject(self, tau, failure=None):
         self._rejections += 1
-        self.rejected += 1
         if failure is not None:
             self._last_fail = failure
         return ("retry", tau)

@@ -13,27 +13,14 @@ import pytest
 
 import lcp_basal
 from lcp_basal import ConvergenceError, SceneError, SettingError, scales
-from lcp_basal.analytic.series import SeriesSolution
-from lcp_basal.analytic.similarity import SimilaritySolution
-from lcp_basal.analytic.stopping import StoppingApproximation
+from lcp_basal.bench.cases import series_of
+from lcp_basal.bench.cases import similarity_of as similarity
+from lcp_basal.bench.cases import stopping_of as stopping
 from lcp_basal.scene import builtin_scene, scene_from_dict
 
 PAREZ = builtin_scene("parez-brittle-start")
 FRAGILE = builtin_scene("parez-fragile-start")
 STOP = builtin_scene("parez-stop")
-
-
-def similarity(scene):
-    return SimilaritySolution(scene.tan_theta(0), scene.g_perp(0), scene.tan_phi_c,
-                              scene.tan_phi_e, scene.grains.chi, scene.grains.D)
-
-
-def stopping(scene):
-    th0 = math.radians(scene.initial.theta_deg)
-    return StoppingApproximation.from_steady_flow(
-        scene.steady_initial_thickness(), math.tan(th0), scene.g * math.cos(th0),
-        scene.tan_theta(0.0), scene.g_perp(0.0), scene.tan_phi_c, scene.grains.chi,
-        scene.grains.D)
 
 
 def sim_error(res, t):
@@ -90,9 +77,7 @@ def test_first_step_error_is_gone():
 
 
 def test_series_second_order_in_cost():
-    ser = SeriesSolution(FRAGILE.H, FRAGILE.tan_theta(0.0), FRAGILE.g_perp(0.0),
-                         FRAGILE.tan_phi_c, FRAGILE.grains.chi, FRAGILE.grains.D, FRAGILE.W,
-                         FRAGILE.mu_w)
+    ser = series_of(FRAGILE)
     errs, costs = [], []
     for rtol in (1e-4, 1e-5, 1e-6):
         res = lcp_basal.simulate(FRAGILE, t_end=5.0, rtol=rtol, cells=200, save_times=(5.0,))
