@@ -147,8 +147,9 @@ def test_kernel_setting_and_missing_numba(monkeypatch):
         Lemke(kernel="gpu")
     M, q = p_matrix(5, 0)
     assert Lemke(kernel="python").solve(LCP(M, q)).info["kernel"] == "python"
-    monkeypatch.setattr(K, "_NUMBA", [None])       # as if numba were not installed
-    monkeypatch.setattr(K, "_COMPILED", None)
+    from lcp_basal import _compiled
+    monkeypatch.setattr(_compiled, "_MODULE", [None])      # as if numba were not installed
+    monkeypatch.setattr(K.KERNEL, "_compiled", None)
     sol = Lemke().solve(LCP(M, q))
     assert sol.status is Status.SOLVED and sol.info["kernel"] == "python"
     with pytest.raises(SolverUnavailable, match=r"pip install numba"):

@@ -62,9 +62,11 @@ def _module_level_mutables(path):
     return bad
 
 
-#: Process-wide caches of compiled code (not solver state: they hold nothing of a problem or a
-#: run, and the compiled and Python paths agree pivot for pivot, tests/test_lemke_compiled.py).
-CODE_CACHES = {"_lemke_kernel.py": {"_NUMBA", "_STATS", "_BROKEN"}}
+#: Process-wide caches of compiled code allowed at module level (not solver state: they hold
+#: nothing of a problem or a run). None today: compiled kernels are lcp_basal._compiled.Kernel
+#: instances, whose compiled and Python paths agree (tests/test_lemke_compiled.py,
+#: tests/test_residual_kernel.py).
+CODE_CACHES: dict = {}
 
 
 def test_no_module_global_mutable_state_in_solvers():

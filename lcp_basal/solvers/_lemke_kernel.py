@@ -37,11 +37,9 @@ compiled code itself.
 
 from __future__ import annotations
 
-import threading
-import time
-from types import MappingProxyType
-
 import numpy as np
+
+from .. import _compiled
 
 __all__ = ["SOLVED", "TRIVIAL", "MAX_ITER", "RAY", "SINGULAR", "POLISH", "lemke_kernel",
            "polish", "default_limit", "get", "numba_available", "compile_stats",
@@ -281,35 +279,12 @@ def lemke_kernel(M, q, d, pivot_tol, tie_tol, refactor_every, max_iter, z, basis
 # the compiled path (numba is imported on the first compiled solve, never by ``import``)
 def numba_available() -> bool:
     """True if numba imports (imports it)."""
-    return _import_numba() is not None
+    return _compiled.numba() is not None
 
 
-# The compiled code of this pure function, per process (the numba module, the compiled kernel,
-# how it was obtained, why it could not be): a code cache, not solver state -- it holds nothing
-# of any problem or run and changes no result (tests/test_lemke_compiled.py checks the compiled
-# and Python paths agree pivot for pivot); tests/test_sessions.py lists these names as such.
-_NUMBA: list = []
-
-
-def _import_numba():
-    if not _NUMBA:
-        try:
-            import numba
-        except Exception:  # noqa: BLE001 - numba missing or broken: the Python path is used
-            numba = None
-        _NUMBA.append(numba)
-    return _NUMBA[0]
-
-
-#: numba options: IEEE division (inf/nan, as numpy, instead of Python's ZeroDivisionError
-#: check on every division)
-_JIT = MappingProxyType({"error_model": "numpy"})
-#: ... and, for the primitives that only index arrays (they allocate nothing), no reference
-#: counting: numba otherwise increments and decrements the count of every array argument of
-#: every call, two atomic operations per array, which cost more than the pivot itself at small
-#: n (measured: Murty n = 10, 250 -> 140 ns per pivot). numba's own kernels use the option
-#: (``register_jitable(_nrt=False)``); an allocation there would fail to compile, not run.
-_JIT_NO_ALLOC = MappingProxyType({"error_model": "numpy", "_nrt": False})
+# numba's ``register_jitable(_nrt=False)`` is what numba's own kernels use for the primitives
+# that only index arrays (see lcp_basal._compiled.JIT_NO_ALLOC)
+_JIT, _JIT_NO_ALLOC = _compiled.JIT, _compiled.JIT_NO_ALLOC
 
 
 def _register_loops(_overload):
@@ -482,75 +457,36 @@ def _register_loops(_overload):
 
 
 
-_LOCK = threading.Lock()
-_COMPILED = None
-_STATS: dict = {}
-_BROKEN: list = []
+def _prepare(numba):
+    from numba.extending import overload
+    _register_loops(overload)
 
 
-def _compiled():
-    """The numba-compiled :func:`lemke_kernel` (built, or loaded from numba's cache, on the
-    first call in a process)."""
-    global _COMPILED
-    with _LOCK:
-        if _COMPILED is not None:
-            return _COMPILED
-        t0 = time.perf_counter()
-        numba = _import_numba()
-        from numba.extending import overload
-        _register_loops(overload)
-        # one signature: M of any layout (C, or Fortran as the Siconos reader makes it; the
-        # kernel reads M element by element), the vectors contiguous
-        sig = ("Tuple((int64, int64))(float64[:, :], float64[::1], float64[::1], float64, "
-               "float64, int64, int64, float64[::1], int64[::1])")
-        try:
-            fn = numba.njit(sig, cache=True, **_JIT)(lemke_kernel)
-            cached = True
-        except Exception:  # noqa: BLE001 - no writable cache directory (or an unusable cache
-            # file): compile without a cache
-            fn = numba.njit(sig, cache=False, **_JIT)(lemke_kernel)
-            cached = False
-        M = np.array([[2.0, 1.0], [1.0, 2.0]])
-        fn(M, np.array([-5.0, -6.0]), np.ones(2), 1e-10, 1e-9, 50, 10, np.empty(2),
-           np.empty(2, dtype=np.int64))
-        stats = fn.stats
-        _STATS.update(
-            numba=numba.__version__, seconds=time.perf_counter() - t0, cache=cached,
-            cache_hit=bool(sum(stats.cache_hits.values())) if cached else False,
-            cache_path=stats.cache_path if cached else None)
-        _COMPILED = fn
-        return fn
+def _warmup(fn):
+    fn(np.array([[2.0, 1.0], [1.0, 2.0]]), np.array([-5.0, -6.0]), np.ones(2), 1e-10, 1e-9, 50,
+       10, np.empty(2), np.empty(2, dtype=np.int64))
+
+
+# The compiled code of this pure function, per process: a code cache, not solver state -- it
+# holds nothing of any problem or run and changes no result (tests/test_lemke_compiled.py checks
+# the compiled and Python paths agree pivot for pivot). One signature: M of any layout (C, or
+# Fortran as the Siconos reader makes it; the kernel reads M element by element), the vectors
+# contiguous.
+KERNEL = _compiled.Kernel(
+    "the Lemke pivoting kernel", lemke_kernel,
+    "Tuple((int64, int64))(float64[:, :], float64[::1], float64[::1], float64, float64, int64, "
+    "int64, float64[::1], int64[::1])", _warmup, prepare=_prepare, owner="lemke")
 
 
 def get(kind: str = "auto"):
     """``(kernel, name)``: the compiled kernel for ``"numba"`` (``ImportError`` without
     numba), the Python one for ``"python"``, the compiled one when numba imports for
-    ``"auto"``."""
-    if _COMPILED is not None and kind != "python":
-        return _COMPILED, "numba"
-    if kind == "python" or (kind == "auto" and (_import_numba() is None or _BROKEN)):
-        return lemke_kernel, "python"
-    if _import_numba() is None:
-        raise ImportError("numba is not importable")
-    if _BROKEN:
-        raise ImportError(f"numba cannot compile the Lemke kernel here: {_BROKEN[0]}")
-    try:
-        return _compiled(), "numba"
-    except Exception as exc:  # noqa: BLE001 - a numba that cannot compile: Python, once said
-        _BROKEN.append(f"{type(exc).__name__}: {exc}")
-        if kind == "numba":
-            raise ImportError(f"numba cannot compile the Lemke kernel here: {_BROKEN[0]}") \
-                from exc
-        import warnings
-        warnings.warn(f"lemke: numba {_import_numba().__version__} cannot compile the pivoting "
-                      f"kernel ({_BROKEN[0]}); the pivots run in Python", RuntimeWarning,
-                      stacklevel=3)
-        return lemke_kernel, "python"
+    ``"auto"`` (:meth:`lcp_basal._compiled.Kernel.get`)."""
+    return KERNEL.get(kind)
 
 
 def compile_stats() -> dict:
-    """How the compiled kernel was obtained in this process: ``seconds`` (compiling, or loading
-    from the cache, plus the first call), ``cache`` (caching enabled), ``cache_hit`` (loaded
-    from numba's on-disk cache), ``cache_path``, ``numba`` (version); empty before the first
-    compiled solve."""
-    return dict(_STATS)
+    """How the compiled kernel was obtained in this process (:meth:`~lcp_basal._compiled.
+    Kernel.stats`): ``seconds``, ``cache``, ``cache_hit``, ``cache_path``, ``numba``; empty
+    before the first compiled solve."""
+    return KERNEL.stats()
