@@ -255,7 +255,8 @@ def write_result(result, path) -> Path:
                 rows = []
         s.write_profiles(rows)
     finally:
-        s.close(outcome=result.outcome, success=result.success, message=result.message)
+        s.close(outcome=result.outcome, success=result.success, message=result.message,
+                events=result.events)
     return Path(path)
 
 

@@ -548,6 +548,40 @@ class Result:
                 w.writerows(zip(*cols, names[c["mode"]].tolist()))
         return path
 
+    def to_xarray(self):
+        """The result as an :class:`xarray.Dataset`, in exactly the layout of ``result.nc``.
+
+        Per-instant series and per-step statistics on the ``t`` coordinate [s] (statistics
+        have placeholders at ``t = 0``); saved profiles ``u`` on ``(t_save, point)`` with the
+        coordinates ``y`` [m], ``eta = y/h`` and ``h_save`` [m]; ``mode`` and ``status`` as int8
+        codes named by their ``flag_meanings`` attribute; ``units`` and ``long_name`` on every
+        variable; the scene (``scene_json``), the plugins and their settings
+        (``formulation_settings``, ``solver_settings``, ``settings_json``) and how the run ended
+        (``outcome``, ``success``, ``message``, ``events_json``) as global attributes. The
+        layout is documented in :mod:`lcp_basal.output`.
+
+        A result on disk (``simulate(..., out=...)``, :meth:`open`) is its own file opened
+        lazily (values are read on access; ``.load()`` reads them all). An in-memory result is
+        written to a temporary netCDF file by the same writer as ``result.nc`` and loaded, so
+        the two can never differ in layout. Write it with ``ds.to_netcdf(path,
+        engine="h5netcdf")`` (or to zarr).
+
+        Returns
+        -------
+        xarray.Dataset
+        """
+        import tempfile
+
+        import xarray as xr
+
+        if self.path is not None:
+            return xr.open_dataset(self.path / NETCDF_NAME, engine="h5netcdf")
+        from .output import write_result
+        with tempfile.TemporaryDirectory(prefix="lcp_basal-xr-") as tmp:
+            path = write_result(self, Path(tmp) / NETCDF_NAME)
+            with xr.open_dataset(path, engine="h5netcdf") as ds:
+                return ds.load()
+
     def export(self, directory: str | Path, *, plots: bool = True) -> dict:
         """Write the convenience exports ``timeseries.csv``, ``summary.json`` (and the PNG plots)
         into the existing ``directory``; the netCDF file is written by :mod:`lcp_basal.output`.
