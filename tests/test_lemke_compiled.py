@@ -162,14 +162,20 @@ def test_compile_stats_are_reported(compiled):
     assert isinstance(stats["cache_hit"], bool)
 
 
-def test_numba_is_imported_only_by_a_compiled_solve():
+def test_numba_is_imported_by_the_first_solve_not_by_import():
+    # importing the library, posing a problem and configuring a solver never pay numba's
+    # import (~0.3 s); the first judged solve does (the compiled linear residual of the verdict,
+    # lcp_basal.problems._linear_kernel), whatever the solver's kernel
     code = ("import sys, lcp_basal, lcp_basal.api\n"
             "from lcp_basal.solvers.lemke import Lemke\n"
-            "Lemke(); Lemke(kernel='python').solve(lcp_basal.problems.LCP([[1.0]], [-1.0]))\n"
+            "Lemke(); p = lcp_basal.problems.LCP([[1.0]], [-1.0])\n"
+            "print('numba' in sys.modules)\n"
+            "Lemke(kernel='python').solve(p)\n"
             "print('numba' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120)
-    assert out.returncode == 0 and out.stdout.strip() == "False", out.stdout + out.stderr
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", str(K.numba_available())], out.stdout + out.stderr
 
 
 @needs_data

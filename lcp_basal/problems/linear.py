@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import ProblemDataError, UnsupportedProblem
 from . import checks
 from .mcp import MCP
+from ._linear_kernel import linear_residuals
 from .residuals import Residuals, linear_scales
 
 __all__ = ["LinearMCP", "LCP", "ReducedLCP", "MLCP", "QP"]
@@ -65,6 +66,16 @@ class LinearMCP(MCP):
         """Each row relative to the size of its terms: ``max(1, |q_i|, (|M||z|)_i)``."""
         s = linear_scales(self.M, self.q, z)
         return s, s
+
+    def _residuals(self, z) -> Residuals:
+        # A dense matrix judged with these scales: the same numbers in one compiled pass
+        # (lcp_basal.problems._linear_kernel; ~1 us instead of ~50 us on a small problem). A
+        # subclass with other scales or a round-off allowance keeps the general path.
+        cls = type(self)
+        if (type(self.M) is np.ndarray and cls.verdict_scales is LinearMCP.verdict_scales
+                and cls.verdict_roundoff is MCP.verdict_roundoff):
+            return linear_residuals(self.M, self.q, z, self.lb, self.ub)
+        return super()._residuals(z)
 
     def as_mcp(self) -> "LinearMCP":
         """Itself (the MCP view of a linear MCP)."""

@@ -151,6 +151,11 @@ class MCP:
         z = np.asarray(z, dtype=float).reshape(-1)
         if z.size != self.n:
             raise ProblemDataError(f"a solution of this MCP has {self.n} entries, got {z.size}")
+        return self._residuals(z)
+
+    def _residuals(self, z) -> Residuals:
+        """:meth:`residuals` of a float vector ``z`` of the right size (a subclass with a
+        faster evaluation of the same numbers overrides this)."""
         Fz = np.asarray(self.F(z), dtype=float).reshape(-1)
         if Fz.size != self.n:
             raise ProblemDataError(f"F(z) returned {Fz.size} values for n = {self.n} variables; "

@@ -1,0 +1,126 @@
+r"""The core's residuals of a dense linear box MCP in one pass, compiled when numba is there.
+
+:func:`linear_residuals` computes, for ``lb <= z <= ub ⊥ F(z) = M z + q`` with a dense ``M``,
+exactly the :class:`~lcp_basal.problems.residuals.Residuals` that
+:func:`~lcp_basal.problems.residuals.box_residuals` computes with the linear problems' verdict
+scales :func:`~lcp_basal.problems.residuals.linear_scales` (``sigma_i = s_i = max(1, |q_i|,
+(|M| |z|)_i)``, no round-off allowance) -- the definitions are those of
+:mod:`lcp_basal.problems.residuals`; this is the same arithmetic in one loop over the rows, so
+that the verdict on a small problem costs a microsecond instead of the ~50 us of thirty numpy
+calls (measured on a 2 x 2 LCP; at n = 300 the two cost the same, the matrix-vector product).
+
+``F_i`` is summed in a fixed order (``j = 0..n-1``) where numpy's ``M @ z`` calls BLAS, so the two
+paths agree to the round-off of that sum (``tests/test_residual_kernel.py``). ``z`` or ``F`` not
+finite gives every residual ``inf``, as ``box_residuals`` does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import _compiled
+
+__all__ = ["linear_residuals", "KERNEL"]
+
+
+def _kernel(M, q, z, lb, ub, out):
+    """``out[:] = natural, feasibility, complementarity, equations, scaled`` (see the module
+    docstring); ``M`` (n, n) of any layout, the vectors contiguous."""
+    n = q.shape[0]
+    inf = math.inf
+    for j in range(n):
+        if not math.isfinite(z[j]):
+            for k in range(5):
+                out[k] = inf
+            return
+    nat = 0.0
+    feas = 0.0
+    comp = 0.0
+    eqs = 0.0
+    scaled = 0.0
+    for i in range(n):
+        F = 0.0
+        size = 0.0
+        for j in range(n):
+            m = M[i, j]
+            F += m * z[j]
+            size += abs(m) * abs(z[j])
+        F += q[i]
+        if not math.isfinite(F):
+            for k in range(5):
+                out[k] = inf
+            return
+        zi, lo, hi = z[i], lb[i], ub[i]
+        s = max(1.0, abs(q[i]), size)
+        r = abs(zi - min(max(zi - F, lo), hi))
+        if r > nat:
+            nat = r
+        r = max(lo - zi, zi - hi, 0.0)
+        if r > feas:
+            feas = r
+        lo_finite, hi_finite = math.isfinite(lo), math.isfinite(hi)
+        if lo_finite:
+            r = abs((zi - lo) * max(F, 0.0))
+            if r > comp:
+                comp = r
+        if hi_finite:
+            r = abs((hi - zi) * min(F, 0.0))
+            if r > comp:
+                comp = r
+        if not lo_finite and not hi_finite:
+            r = abs(F)
+            if r > eqs:
+                eqs = r
+        zt = zi / s
+        r = abs(zt - min(max(zt - F / s, lo / s), hi / s))
+        if r > scaled:
+            scaled = r
+    out[0] = nat
+    out[1] = feas
+    out[2] = comp
+    out[3] = eqs
+    out[4] = scaled if math.isfinite(scaled) else inf
+
+
+def _warmup(fn):
+    out = np.empty(5)
+    fn(np.eye(2), np.array([-1.0, 1.0]), np.array([1.0, 0.0]), np.zeros(2),
+       np.full(2, np.inf), out)
+
+
+#: The compiled residual (a code cache: it holds no problem; see :mod:`lcp_basal._compiled`).
+KERNEL = _compiled.Kernel(
+    "the linear residual kernel", _kernel,
+    "void(float64[:, :], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1])",
+    _warmup, options=_compiled.JIT_NO_ALLOC, owner="the verdict")
+
+
+def linear_residuals(M, q, z, lb, ub, kernel: str = "auto"):
+    """The verdict's :class:`~lcp_basal.problems.residuals.Residuals` of ``z`` for the dense
+    linear box MCP ``lb <= z <= ub ⊥ M z + q`` (see the module docstring).
+
+    Parameters
+    ----------
+    M : (n, n) ndarray of float
+    q, z, lb, ub : (n,) ndarray of float
+    kernel : {"auto", "numba", "python"}
+        ``"numba"``: the compiled loop; ``"python"``: numpy's whole-array form of the same
+        definition (:func:`~lcp_basal.problems.residuals.box_residuals`; the loop itself is
+        never interpreted, it would cost n^2 Python steps); ``"auto"``: compiled when numba
+        imports.
+    """
+    from .residuals import Residuals, box_residuals, linear_scales
+    fn, name = KERNEL.get(kernel)
+    if name == "python":
+        # without numba the loop would be slow (n^2 interpreted steps): numpy's whole-array
+        # form of the same definition
+        with np.errstate(over="ignore", invalid="ignore"):   # an overflow is judged inf
+            Fz = M @ z + q
+            sc = linear_scales(M, q, z)
+        return box_residuals(z, Fz, lb, ub, sc, sc)
+    out = np.empty(5)
+    fn(M, np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(z, dtype=float),
+       np.ascontiguousarray(lb, dtype=float), np.ascontiguousarray(ub, dtype=float), out)
+    return Residuals(float(out[0]), float(out[1]), float(out[2]), float(out[3]), float(out[4]))
