@@ -105,8 +105,11 @@ import numpy as np
 from scipy.linalg import lapack
 
 from lcp_basal import physics
+from lcp_basal.errors import SettingError, SolverUnavailable
 from lcp_basal.formulation import Formulation, State
-from lcp_basal.problems import ParametricMCP, ThicknessStep
+from lcp_basal.problems import ParametricMCP, Residuals, ThicknessStep
+
+from . import _moving_grid_kernel as _kernel
 
 __all__ = ["MovingGrid", "MovingGridStep", "first_step_thickness"]
 
@@ -135,6 +138,29 @@ def _grid(N: int):
     for x in (eta, pw, T, eta_s):
         x.flags.writeable = False
     return eta, pw, T, eta_s
+
+
+@functools.lru_cache(maxsize=32)
+def _kernel_grid(N: int):
+    """The grid constants of the compiled kernels, one (4, N) array: ``p_{i+1/2}``,
+    ``p_{i-1/2}`` (0 at the surface), ``eta_i/(2 deta)`` and the source depths ``eta_s``.
+    Read-only."""
+    eta, pw, _, eta_s = _grid(N)
+    K = np.empty((4, N))
+    K[0] = pw
+    K[1, 0], K[1, 1:] = 0.0, pw[:-1]
+    K[2] = eta / (2.0 * (1.0 / N))  # as _grid's E, to the bit
+    K[3] = eta_s
+    K.flags.writeable = False
+    return K
+
+
+@functools.lru_cache(maxsize=32)
+def _nodes(N: int):
+    """``eta_0..eta_N`` (``N + 1`` nodes), read-only."""
+    eta = np.linspace(0.0, 1.0, N + 1)
+    eta.flags.writeable = False
+    return eta
 
 
 class _NumpyOps:
@@ -311,7 +337,7 @@ class MovingGridStep(_Equations, ParametricMCP, ThicknessStep):
     """
 
     def __init__(self, v_n, h_n, dt, *, tan_theta, g_perp, tan_phi_c, tan_phi_e, chi, D, wall,
-                 H, h_scale, h_arrest):
+                 H, h_scale, h_arrest, kernels=None):
         self.v_n = np.asarray(v_n, dtype=float)
         self.N = self.v_n.size
         self.h_n = float(h_n)
@@ -331,27 +357,124 @@ class MovingGridStep(_Equations, ParametricMCP, ThicknessStep):
         self.free_rate = self.fragile and H is None
         # velocity scale of this step: the MCP is posed in z = (velocities, rates)/U and F/U,
         # so residuals and solver tolerances are relative, whatever the scene
-        U = max(float(np.max(np.abs(self.v_n), initial=0.0)), abs(self.G) * self.dt,
-                g_perp * (tan_phi_e - tan_phi_c) * self.dt)
+        vmax = max(float(self.v_n.max()), -float(self.v_n.min())) if N else 0.0
+        U = max(vmax, abs(self.G) * self.dt, g_perp * (tan_phi_e - tan_phi_c) * self.dt)
         self.U = U if U > 0.0 and math.isfinite(U) else 1.0
-        n_pairs = 1 if self.free_rate else (2 if H is None else 3)
-        lb = np.full(N + n_pairs, -np.inf)
-        ub = np.full(N + n_pairs, np.inf)
+        self._n_pairs = 1 if self.free_rate else (2 if H is None else 3)
         # the layer can thin to h_arrest and no further: the bound on thinning is the arrest
         # (at it, the basal shear rate may stay negative: the flow stops within the step)
-        thin_max = max(self.h_n - h_arrest, 0.0) / (self.dt * self.U)
+        self._thin_max = max(self.h_n - h_arrest, 0.0) / (self.dt * self.U)
+        self.structure = ("moving_grid", N, self.free_rate, H is not None, self.from_rest)
+        self.F = self._F  # the numpy evaluation of the same equations (_Equations)
+        self._x0 = None
+        self.h_guess = None
+        # the compiled kernels (formulations._moving_grid_kernel) or None (numpy reference);
+        # the parameter vector and the run's workspace are attached on first use (bind)
+        self.kernels = kernels
+        self._P = None
+        self._ws = None
+
+    #: The MCP data a general solver reads (bounds, parameters, the traceable F(z, p)), built
+    #: on first use: the exact route never reads them, and building them is most of the cost
+    #: of posing a step.
+    _MCP_DATA = frozenset({"lb", "ub", "p", "F_p", "jac_p", "jac", "scale"})
+
+    def __getattr__(self, name):
+        if name in MovingGridStep._MCP_DATA and "lb" not in self.__dict__:
+            self._build_mcp()
+            return getattr(self, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _build_mcp(self):
+        N, H = self.N, self.H
+        lb = np.full(N + self._n_pairs, -np.inf)
+        ub = np.full(N + self._n_pairs, np.inf)
         if self.free_rate:
-            lb[N] = -thin_max
+            lb[N] = -self._thin_max
         else:
             lb[N:] = 0.0
-            ub[N + 1] = thin_max
-        p = np.concatenate((self.v_n, [self.h_n, self.dt, tan_theta, g_perp, tan_phi_c,
-                                       tan_phi_e, chi, D, wall, 0.0 if H is None else H,
-                                       self.ell, h_arrest, self.U]))
-        structure = ("moving_grid", N, self.free_rate, H is not None, self.from_rest)
-        super().__init__(_symbolic_residual(structure), lb, ub, p, structure=structure)
-        self.F = self._F  # the numpy evaluation of the same equations (_Equations)
-        self.h_guess = None
+            ub[N + 1] = self._thin_max
+        p = np.concatenate((self.v_n, [self.h_n, self.dt, self.tan_theta, self.g_perp,
+                                       self.tan_phi_c, self.tan_phi_e, self.chi, self.D,
+                                       self.wall, 0.0 if H is None else H, self.ell,
+                                       self.h_arrest, self.U]))
+        x0, h_guess = self._x0, self.h_guess
+        ParametricMCP.__init__(self, _symbolic_residual(self.structure), lb, ub, p,
+                               structure=self.structure)
+        self.F = self._F
+        self._x0, self.h_guess = x0, h_guess
+
+    @property
+    def n(self) -> int:
+        """Number of variables: ``N`` velocities and the rates' pairs."""
+        return self.N + self._n_pairs
+
+    # -- the compiled route (formulations._moving_grid_kernel) ------------------------------
+    @property
+    def compiled(self) -> bool:
+        """True when this step carries the compiled kernels (``MovingGrid(kernel=...)``)."""
+        return self.kernels is not None
+
+    def bind(self, store: dict | None = None):
+        """Attach the run's workspace (buffers of ``N``, kept in ``store``, the solver's
+        session store; a private one without it) and the step's parameter vector for the
+        compiled kernels; returns ``(kernels, P, K, v_n, sweep buffers)``."""
+        ws = self._ws
+        if ws is None:
+            key = ("moving_grid.workspace", self.N)
+            ws = None if store is None else store.get(key)
+            if ws is None:
+                ws = _kernel.Workspace(self.N)
+                if store is not None:
+                    store[key] = ws
+            self._ws = ws
+        if self._P is None:
+            H = self.H
+            self._P = np.array((
+                self.N, self.deta, self.h_n, self.dt, self.G, self.g_perp, self.wall,
+                self._viscous, (self.tan_phi_e - self.tan_phi_c) / (self.chi * self.D),
+                math.nan if H is None else H, self.ell, self.h_arrest, self.U, self.h_scale,
+                float(self.from_rest), float(self.free_rate), float(H is not None),
+                -self._thin_max, self._thin_max))
+        return self.kernels, self._P, _kernel_grid(self.N), self.v_n, ws.sweep
+
+    def packed(self, h_new: float, swept: bool) -> np.ndarray:
+        """:meth:`pack` of the momentum solution at ``h_new`` on the compiled route: one
+        back-substitution of the last forward sweep (``swept``: the workspace holds the sweep
+        at ``h_new``; otherwise it is swept first)."""
+        k, P, K, vn, S = self.bind()
+        if not swept:
+            k.forward(P, K, vn, S, h_new)
+        N, U = self.N, self.U
+        z = np.empty(N + self._n_pairs)
+        k.back(S, z, U)
+        if self.free_rate:
+            z[N] = (h_new - self.h_n) / self.dt / U
+            return z
+        z[N] = max(h_new - self.h_n, 0.0) / self.dt / U
+        z[N + 1] = max(self.h_n - h_new, 0.0) / self.dt / U
+        if self.H is not None:
+            phi = 0.0
+            if h_new >= self.H:
+                gb = k.shear(P, K, vn, S[1, N - 1], h_new)
+                phi = max(-self.ell * (self.gamma_max(h_new) - gb), 0.0)
+            z[N + 2] = phi / U
+        return z
+
+    def residuals(self, z):
+        """The core's residuals of ``z`` (:meth:`lcp_basal.problems.MCP.residuals`); on the
+        compiled route one kernel computes the same numbers from the problem data."""
+        if self.kernels is None:
+            return super().residuals(z)
+        z = np.asarray(z, dtype=float).reshape(-1)
+        if z.size != self.n:
+            from lcp_basal.errors import ProblemDataError
+            raise ProblemDataError(f"a solution of this MCP has {self.n} entries, got {z.size}")
+        k, P, K, vn, _ = self.bind()
+        out = self._ws.out
+        k.residuals(P, K, vn, z, out)
+        return Residuals(float(out[0]), float(out[1]), float(out[2]), float(out[3]),
+                         float(out[4]))
 
     @property
     def x0(self):
@@ -490,25 +613,47 @@ class MovingGrid(Formulation):
     poses = (MovingGridStep,)
     default_solver = "enumeration"
     cells: int = 200
+    kernel: str = "auto"
 
     def __post_init__(self):
         if isinstance(self.cells, bool) or not isinstance(self.cells, (int, np.integer)) \
                 or self.cells < 4:
             raise ValueError(f"moving_grid cells = {self.cells!r} must be an integer >= 4")
+        if self.kernel not in ("auto", "numba", "python"):
+            raise SettingError(f"moving_grid kernel = {self.kernel!r}; choose 'auto' (numba "
+                               "when it is installed), 'numba' or 'python' (the numpy "
+                               "reference)")
+
+    def _kernels(self):
+        """The compiled kernels for this run's steps, or None (the numpy reference)."""
+        try:
+            return _kernel.get(self.kernel)
+        except ImportError as exc:
+            raise SolverUnavailable(f"moving_grid(kernel='numba') cannot run: {exc}; pip "
+                                    "install lcp_basal[numba] (or pass kernel='auto', which "
+                                    "runs the numpy reference without it)") from exc
 
     # -- helpers ---------------------------------------------------------------------------
     @property
     def eta(self) -> np.ndarray:
-        """Node coordinates ``eta_0..eta_N`` [-]."""
-        return np.linspace(0.0, 1.0, self.cells + 1)
+        """Node coordinates ``eta_0..eta_N`` [-] (read-only)."""
+        return _nodes(self.cells)
 
     @staticmethod
     def _driven(scene, t) -> bool:
         """True when a bed at rest starts to move at time ``t`` (tan theta above threshold)."""
         return scene.tan_theta(t) > scene.tan_phi_e
 
-    def _make_state(self, t, h, v, e, d, mode, gamma_b) -> State:
+    def _make_state(self, t, h, v, e, d, mode, gamma_b, kernels=None) -> State:
         eta = self.eta
+        if kernels is not None and h > 0.0:
+            # the same numbers in one compiled pass (the discharge's sum in a fixed order)
+            u = np.empty(self.cells + 1)
+            smax, q = kernels.profile(v, h, self.cells, u)
+            return State(t=t, h=h, y=eta * h, u=u, e=e, d=d, mode=mode,
+                         surface_velocity=float(u[0]), discharge=q,
+                         basal_shear_rate=float(gamma_b), max_shear_rate=max(smax, gamma_b),
+                         data=None)
         u = np.concatenate((v, [0.0])) if h > 0.0 else np.zeros(self.cells + 1)
         if h > 0.0:
             shear = -np.diff(u) / (h / self.cells)
@@ -563,7 +708,8 @@ class MovingGrid(Formulation):
             v_n, state.h, dt, tan_theta=scene.tan_theta(t_mid), g_perp=scene.g_perp(t_mid),
             tan_phi_c=scene.tan_phi_c, tan_phi_e=scene.tan_phi_e, chi=scene.grains.chi,
             D=scene.grains.D, wall=scene.wall_coefficient, H=scene.H,
-            h_scale=min(scene.grains.D, scene.H or math.inf), h_arrest=h_arrest)
+            h_scale=min(scene.grains.D, scene.H or math.inf), h_arrest=h_arrest,
+            kernels=self._kernels())
         step.h_guess = h_guess
         return step
 
@@ -601,8 +747,13 @@ class MovingGrid(Formulation):
             mode = "rest"
         e = max(h - problem.h_n, 0.0) / problem.dt
         d = max(problem.h_n - h, 0.0) / problem.dt
-        gb = problem.basal_shear_rate(v, h) if h > 0.0 else 0.0
-        return self._make_state(t_new, h, v, e, d, mode, gb)
+        k = problem.kernels
+        if k is None:
+            gb = problem.basal_shear_rate(v, h) if h > 0.0 else 0.0
+            return self._make_state(t_new, h, v, e, d, mode, gb)
+        _, P, K, vn, _ = problem.bind()
+        gb = k.shear(P, K, vn, v[-1], h) if h > 0.0 else 0.0
+        return self._make_state(t_new, h, v, e, d, mode, gb, k)
 
     def warm_start(self, state: State, previous: State) -> dict | None:
         if previous.h > 0.0 and state.h > 0.0:

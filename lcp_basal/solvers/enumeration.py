@@ -135,9 +135,69 @@ class Enumeration(Solver):
     def _solve(self, p, warm_start, session) -> Solution:
         if not isinstance(p, ThicknessStep):
             return self._solve_bases(p)
-        return self._solve_thickness(p, warm_start)
+        return self._solve_thickness(p, warm_start, session)
 
-    def _solve_thickness(self, p: ThicknessStep, warm_start) -> Solution:
+    def _solve_thickness(self, p: ThicknessStep, warm_start, session=None) -> Solution:
+        if getattr(p, "compiled", False):
+            sol = self._solve_compiled(p, warm_start, session)
+            if sol is not None:
+                return sol
+        return self._solve_python(p, warm_start)
+
+    def _solve_compiled(self, p, warm_start, session):
+        """The bypass test and the secant search of :meth:`_solve_python` on a step that
+        carries compiled reduced maps (``p.compiled``: the moving grid's kernels), each in one
+        compiled call, on the buffers of the run (``session.store``). ``None`` where the
+        Python search must decide (a start from rest, a secant search that gives no answer):
+        it then runs from the beginning, on the step's numpy maps."""
+        hn = p.h_n
+        if not hn > 0.0:
+            return None
+        t0 = time.perf_counter()
+        k, P, K, vn, S = p.bind(None if session is None else session.store)
+        H = math.inf if p.H is None else p.H
+        gb = k.bypass(P, K, vn, S, S[2])
+        evals = 1
+        gm = p.gamma_max(hn)
+        slack = self.mode_tol * max(gm, abs(float(S[2, 0])) / hn)
+        if hn >= H:
+            if gb >= -slack:
+                return self._compiled_answer(p, hn, "floor", evals, True, t0)
+            entrain = False
+        elif gb > gm + slack:
+            entrain = True
+        elif gb < -slack:
+            entrain = False
+        else:
+            return self._compiled_answer(p, hn, "bypass", evals, True, t0)
+        if not self.predict:
+            return None
+        guess = getattr(p, "h_guess", None)
+        guess = math.nan if guess is None else float(guess)
+        if entrain:
+            code, h, n = k.secant(P, K, vn, S, True, hn, gb - gm, guess, hn, H, self.rtol,
+                                  self.max_secant, _ROUNDOFF)
+        else:
+            code, h, n = k.secant(P, K, vn, S, False, hn, gb, guess, p.h_arrest, hn,
+                                  self.rtol, self.max_secant, _ROUNDOFF)
+        evals += n
+        if code == 0:
+            return None
+        if entrain and p.H is not None and H - h <= 1e-12 * H:
+            return self._compiled_answer(p, H, "floor", evals, False, t0)
+        return self._compiled_answer(p, h, "entrain" if entrain else "detrain", evals,
+                                     code == 1, t0)
+
+    @staticmethod
+    def _compiled_answer(p, h, mode, evals, swept, t0) -> Solution:
+        if h < p.h_arrest:  # an arrest ends on the thinning bound h_arrest
+            h, swept = p.h_arrest, False
+        z = p.packed(h, swept)
+        return Solution(z=z, status=Status.SOLVED, message=mode,
+                        iterations=evals + (0 if swept else 1),
+                        solve_time=time.perf_counter() - t0, info={"mode": mode, "h": h})
+
+    def _solve_python(self, p: ThicknessStep, warm_start) -> Solution:
         t0 = time.perf_counter()
         evals = [0]
         cache: dict[float, tuple[float, np.ndarray]] = {}
