@@ -100,7 +100,26 @@ def formulation(spec, **options):
 def solver(spec, **options):
     """A solver instance from a name, class or instance (options go to the class)."""
     obj = load(SOLVER_GROUP, spec)
-    return obj(**options) if isinstance(obj, type) else _with_options(obj, options)
+    if isinstance(obj, type):
+        return obj(**options) if options else _default_instance(obj)
+    return _with_options(obj, options)
+
+
+def _default_instance(cls):
+    """``cls()``, built once per class: solvers are frozen dataclasses of settings (the per-run
+    state lives in sessions), so one default instance serves every caller, and a small
+    problem's ``solve_lcp`` does not re-validate the defaults on every call (2 us of ~10)."""
+    params = getattr(cls, "__dataclass_params__", None)
+    if params is None or not params.frozen:
+        return cls()
+    inst = _DEFAULTS.get(cls)
+    if inst is None:
+        inst = _DEFAULTS[cls] = cls()
+    return inst
+
+
+#: Default-settings instances of frozen solver classes (immutable values, not state).
+_DEFAULTS: dict = {}
 
 
 def _with_options(obj, options):

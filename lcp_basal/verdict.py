@@ -40,6 +40,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from .problems.residuals import Residuals, residuals_of
+from .solution import Solution, Status
+
 __all__ = ["VERDICT_TOL", "judge", "certify_no_solution"]
 
 #: The default verdict tolerance on the scaled natural-map residual.
@@ -49,9 +52,6 @@ VERDICT_TOL = 1e-9
 def judge(problem, sol, tol: float, solver_name: str = "solver"):
     """The :class:`~lcp_basal.solvers.base.Solution` ``sol`` with the core's residuals, status
     and ``tol`` (see the module docstring)."""
-    from .problems import residuals_of
-    from .problems.residuals import Residuals
-    from .solvers.base import Status
     claimed = sol.status
     z = np.asarray(sol.z, dtype=float).reshape(-1)
     inf = float("inf")
@@ -88,6 +88,9 @@ def judge(problem, sol, tol: float, solver_name: str = "solver"):
     info = dict(sol.info)
     if claimed is not status:
         info["claimed"] = claimed.name.lower()
+    if type(sol) is Solution:       # (dataclasses.replace costs 3 us, most of this function)
+        return Solution(sol.z, status, message, sol.iterations, sol.setup_time,
+                        sol.solve_time, res, info, float(tol))
     return replace(sol, status=status, message=message, residuals=res, tol=float(tol),
                    info=info)
 

@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from .. import _compiled
+from .residuals import Residuals, box_residuals, linear_scales
 
 __all__ = ["linear_residuals", "KERNEL"]
 
@@ -111,7 +112,6 @@ def linear_residuals(M, q, z, lb, ub, kernel: str = "auto"):
         never interpreted, it would cost n^2 Python steps); ``"auto"``: compiled when numba
         imports.
     """
-    from .residuals import Residuals, box_residuals, linear_scales
     fn, name = KERNEL.get(kernel)
     if name == "python":
         # without numba the loop would be slow (n^2 interpreted steps): numpy's whole-array

@@ -60,6 +60,9 @@ def numbers(v, name: str, what: str = "an array") -> np.ndarray:
 def matrix(M, name: str, shape=None):
     """``M`` as a finite float ndarray or scipy CSR matrix, with a shape check (a scalar is a
     1x1 matrix)."""
+    if (type(M) is np.ndarray and M.dtype == np.float64 and M.ndim == 2
+            and (shape is None or M.shape == tuple(shape)) and np.isfinite(M).all()):
+        return M        # the common case, already what the checks below would return
     import scipy.sparse as sp
     if sp.issparse(M):
         if M.dtype.kind not in "iuf":
@@ -88,6 +91,9 @@ def vector(v, name: str, n: int, fill: float | None = None, finite: bool = True,
     """``v`` as a float vector of length ``n`` (a scalar is broadcast; a vector of another
     length is refused, never broadcast). ``allow_inf``: +1 allows ``+inf``, -1 ``-inf``
     (bounds); NaN is never allowed."""
+    if (type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1 and v.size == n
+            and np.isfinite(v).all()):
+        return v.copy()     # the common case (~1 us; the general checks cost ~10 us)
     if v is None:
         if fill is None:
             raise ProblemDataError(f"{name} is required")
@@ -102,6 +108,8 @@ def vector(v, name: str, n: int, fill: float | None = None, finite: bool = True,
     if a.size != n:
         raise ProblemDataError(f"{name} has {a.size} entries, expected {n} (pass a scalar to "
                                "fill every entry, or a vector of the right length)")
+    if np.isfinite(a).all():
+        return a.copy()     # only a vector with NaN or inf needs the checks below
     if np.any(np.isnan(a)):
         raise ProblemDataError(f"{name} has NaN entries (at {np.flatnonzero(np.isnan(a))[:5]}"
                                "); every entry must be a number")

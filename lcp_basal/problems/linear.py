@@ -298,6 +298,9 @@ class QP:
     :meth:`as_mlcp`; :meth:`residuals` are that MLCP's.
     """
 
+    #: The core judges a QP's answer with its dual (``residuals(z, y)``, the KKT residuals).
+    residuals_need_dual = True
+
     def __init__(self, P, q, A=None, l=None, u=None, x0=None, y0=None):
         import scipy.sparse as sp
         self.P = checks.matrix(P, "P")

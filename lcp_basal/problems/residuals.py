@@ -121,9 +121,8 @@ def box_residuals(z, Fz, lb, ub, var_scale=None, map_scale=None, roundoff=None) 
 
 def residuals_of(problem, z, info: dict | None = None) -> Residuals:
     """The core's residuals of a solution ``z`` (and, for a QP, its dual ``info['y']``)."""
-    from .linear import QP
     z = np.asarray(z, dtype=float).reshape(-1)
-    if isinstance(problem, QP):
+    if getattr(problem, "residuals_need_dual", False):      # a QP: its KKT residuals
         y = None if not info else info.get("y")
         return problem.residuals(z, y)
     return problem.residuals(z)
