@@ -18,13 +18,15 @@ from .result import Result
 from .scene import (Bed, Floor, Grains, InitialState, Protocol, RunSettings, Scene, Walls,
                     builtin_scene, builtin_scene_names, get_scene, load_scene, scene_from_dict)
 from .simulate import simulate
+from .sweep import sweep
 from .siconos import SiconosFormatError, read_siconos
 from .solvers import Solution, Status
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "physics", "simulate", "Result", "Scene", "Grains", "Bed", "Walls", "Floor", "Protocol",
+    "physics", "simulate", "sweep", "Result", "Scene", "Grains", "Bed", "Walls", "Floor",
+    "Protocol",
     "InitialState", "RunSettings", "load_scene", "scene_from_dict", "builtin_scene",
     "builtin_scene_names", "get_scene", "LcpBasalError", "SceneError", "UnsupportedProblem",
     "SolverUnavailable", "PluginError", "ConvergenceError", "Interrupted", "OutputError",

@@ -5,6 +5,8 @@
     lcp-basal run [SCENE-NAME | scene.toml] [--formulation F] [--solver S] [--cells N]
                   [--dt DT] [--t-end T] [--rtol R [--atol A]] [--max-steps N]
                   [--out DIR] [--force]
+    lcp-basal sweep SCENE --param KEY=V1,V2,... [--param ...] [--grid | --zip] --out DIR
+                    [--workers N] [--scheduler ADDRESS] [--plot] [run options]
     lcp-basal scenes
     lcp-basal list
     lcp-basal figures [--out DIR] [--quick]
@@ -72,6 +74,7 @@ def _parser() -> argparse.ArgumentParser:
                         "from that field; repeatable (e.g. --solver-option tol=1e-8)")
     r.add_argument("--formulation-option", action="append", default=[], metavar="KEY=VALUE",
                    help="a setting of the formulation, likewise; repeatable")
+    _sweep_parser(sub)
     sub.add_parser("scenes", help="list the built-in scenes")
     sub.add_parser("list", help="list formulations, solvers and the pairs that work")
     f = sub.add_parser("figures", help="reproduce the model panels of Capart (2023): figures 2, "
@@ -89,6 +92,98 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="lcp-basal-bench",
                    help="output directory (default: ./lcp-basal-bench)")
     return p
+
+
+def _sweep_parser(sub) -> None:
+    s = sub.add_parser("sweep", help="run a scene over a grid (or zip) of parameter values into "
+                                     "one labelled dataset, DIR/sweep.nc; resumable")
+    s.add_argument("scene", help="built-in scene name or TOML file")
+    s.add_argument("--param", action="append", required=True, metavar="KEY=V1,V2,...",
+                   help="a scene TOML path and its values, or KEY=START:STOP:NUM (evenly "
+                        "spaced); repeatable, e.g. --param protocol.theta_deg=36,38,40")
+    m = s.add_mutually_exclusive_group()
+    m.add_argument("--grid", dest="mode", action="store_const", const="grid",
+                   help="every combination of the values (default)")
+    m.add_argument("--zip", dest="mode", action="store_const", const="zip",
+                   help="the k-th values of every --param together")
+    s.set_defaults(mode="grid")
+    s.add_argument("--out", required=True, help="the sweep's directory (finished members are "
+                                                "kept there and skipped by a rerun)")
+    s.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: the CPUs available)")
+    s.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the members on this Dask scheduler (tcp://host:8786)")
+    s.add_argument("--engine", choices=("processes", "dask", "serial"), default=None,
+                   help="processes (default), dask (a LocalCluster unless --scheduler), serial")
+    s.add_argument("--plot", action="store_true",
+                   help="also draw DIR/regime_map.png (final h and mode over two parameters)")
+    s.add_argument("--force", action="store_true",
+                   help="let this sweep take over a DIR that holds another one (members "
+                        "already computed are reused)")
+    s.add_argument("--formulation", default="moving_grid", help="formulation plugin name")
+    s.add_argument("--solver", default=None, help="solver plugin name")
+    s.add_argument("--cells", type=int, default=None, help="cells across the layer")
+    s.add_argument("--dt", type=float, default=None, help="time step [s]")
+    s.add_argument("--t-end", type=float, default=None, help="duration [s]")
+    s.add_argument("--rtol", type=float, default=None, help="adaptive steps (see run)")
+    s.add_argument("--atol", type=float, default=None, help="absolute tolerance (see run)")
+    s.add_argument("--max-steps", type=int, default=None, help="largest steps per member")
+    s.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+    s.add_argument("--solver-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the solver; repeatable")
+    s.add_argument("--formulation-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the formulation; repeatable")
+
+
+def _sweep(args) -> int:
+    from pathlib import Path
+
+    from .errors import SettingError
+    from .sweep import parse_param, sweep
+    params = {}
+    for text in args.param:
+        key, values = parse_param(text)
+        if key in params:
+            raise SettingError(f"--param {key} is given twice; give all its values in one "
+                               f"--param {key}=V1,V2,...")
+        params[key] = values
+    fopts = plugin_options(registry.FORMULATION_GROUP, args.formulation,
+                           args.formulation_option, "--formulation-option")
+    sopts = {}
+    if args.solver_option:
+        spec = args.solver or registry.load(registry.FORMULATION_GROUP,
+                                            args.formulation).default_solver
+        sopts = plugin_options(registry.SOLVER_GROUP, spec, args.solver_option,
+                               "--solver-option")
+    settings = {k: v for k, v in (("cells", args.cells), ("dt", args.dt),
+                                  ("t_end", args.t_end), ("rtol", args.rtol),
+                                  ("atol", args.atol), ("max_steps", args.max_steps),
+                                  ("formulation_options", fopts or None),
+                                  ("solver_options", sopts or None)) if v is not None}
+    journal = Path(args.out) / "journal.log"
+    before = len(journal.read_text().splitlines()) if journal.is_file() else 0
+    ds = sweep(args.scene, params, args.formulation, args.solver, mode=args.mode,
+               engine=args.engine, workers=args.workers, scheduler=args.scheduler,
+               out=args.out, force=args.force, handle_signals=True,
+               progress=False if args.no_progress else None, **settings)
+    after = len(journal.read_text().splitlines()) if journal.is_file() else 0
+    counts = {}
+    for s in ds.status.values.ravel():
+        counts[str(s)] = counts.get(str(s), 0) + 1
+    shape = " x ".join(f"{ds.sizes[d]} {d}" for d in ds.status.dims)
+    print(f"{ds.attrs['scene']}: {ds.status.size} members ({shape}) with "
+          f"{ds.attrs['formulation']}/{ds.attrs['solver']}: "
+          + ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
+          + f"; {after - before} computed now, the others already in {args.out}")
+    bad = [(s, m) for s, m in zip(ds.status.values.ravel(), ds.message.values.ravel())
+           if s != "complete"]
+    if bad:
+        print(f"  first {bad[0][0]} member: {bad[0][1]}")
+    print(f"  dataset           {Path(args.out) / 'sweep.nc'}")
+    if args.plot:
+        from .regime_map import plot_regime_map
+        print(f"  regime map        {plot_regime_map(ds, Path(args.out) / 'regime_map.png')}")
+    return 0
 
 
 def plugin_options(group: str, name: str, items, flag: str) -> dict:
@@ -230,6 +325,8 @@ def main(argv=None) -> int:
     try:
         if args.command == "run":
             return _run(args)
+        if args.command == "sweep":
+            return _sweep(args)
         if args.command == "scenes":
             return _scenes()
         if args.command == "figures":
