@@ -83,24 +83,6 @@ def _coefficients(P, h):
     return c, a
 
 
-def _row(P, K, vn, i, k, A, h, dts, wall2):
-    """``(lower, diag, upper, rhs)`` of momentum row ``i`` at thickness ``h``."""
-    pe, pw = K[1, i], K[0, i]
-    if i == 0:
-        lower = 0.0
-        diag = 1.0 + k * 2.0 * pw + 0.25 * A
-        upper = -k * 2.0 * pw - 0.25 * A
-    else:
-        E = K[2, i]
-        lower = -k * pe + A * E
-        diag = 1.0 + k * (pe + pw)
-        upper = -k * pw - A * E
-    rhs = dts - wall2 * K[3, i]
-    if P[I_REST] == 0.0:
-        rhs += vn[i]
-    return lower, diag, upper, rhs
-
-
 def _scalars(P, h):
     """``k = dt c/deta^2``, ``A = dt a``, ``dt G`` and the wall term's ``2 dt (mu_w/W) g h``."""
     c, a = _coefficients(P, h)
@@ -110,20 +92,37 @@ def _scalars(P, h):
 
 def forward(P, K, vn, S, h):
     """The forward sweep of the momentum rows at ``h`` (multipliers into ``S``); returns
-    ``v_{N-1}`` (the basal node's neighbour, which is all ``g(h)`` needs)."""
+    ``v_{N-1}`` (the basal node's neighbour, which is all ``g(h)`` needs).
+
+    Rows as :func:`formulations.moving_grid._grid`'s bands: ``lower = -k p_{i-1/2} + A E_i``,
+    ``diag = 1 + k (p_{i-1/2} + p_{i+1/2})``, ``upper = -k p_{i+1/2} - A E_i`` (the surface
+    half cell: ``diag = 1 + 2 k p_{1/2} + A/4``, ``upper = -2 k p_{1/2} - A/4``), ``rhs =
+    v^n_i + dt s(eta_s)``. Every scalar is read into a local first (the compiler cannot
+    hoist loads from ``P`` over the stores into ``S``)."""
     N = vn.size
     k, A, dts, wall2 = _scalars(P, h)
+    old = 0.0 if P[I_REST] != 0.0 else 1.0
+    pw, pe, E, es = K[0], K[1], K[2], K[3]
     cp, dp = S[0], S[1]
-    prev_c = 0.0
-    prev_d = 0.0
-    for i in range(N):
-        lower, diag, upper, rhs = _row(P, K, vn, i, k, A, h, dts, wall2)
-        m = diag - lower * prev_c
-        prev_c = upper / m
-        prev_d = (rhs - lower * prev_d) / m
-        cp[i] = prev_c
-        dp[i] = prev_d
-    return prev_d
+    pw0 = pw[0]
+    diag = 1.0 + k * 2.0 * pw0 + 0.25 * A
+    upper = -k * 2.0 * pw0 - 0.25 * A
+    rhs = (dts - wall2 * es[0]) + old * vn[0]
+    c = upper / diag
+    d = rhs / diag
+    cp[0] = c
+    dp[0] = d
+    for i in range(1, N):
+        pei = pe[i]
+        pwi = pw[i]
+        AE = A * E[i]
+        lower = -k * pei + AE
+        m = (1.0 + k * (pei + pwi)) - lower * c
+        c = (-k * pwi - AE) / m
+        d = (((dts - wall2 * es[i]) + old * vn[i]) - lower * d) / m
+        cp[i] = c
+        dp[i] = d
+    return d
 
 
 def back(S, x, scale):
@@ -222,65 +221,76 @@ def residuals(P, K, vn, z, out):
     """The core's residuals of ``z`` (the five numbers of
     :class:`lcp_basal.problems.residuals.Residuals`, into ``out``): ``F(z)`` of the step's MCP
     view, its bounds, the verdict's physical scales and the momentum rows' round-off allowance,
-    as the numpy reference computes them (module docstring)."""
+    as the numpy reference computes them (module docstring).
+
+    A momentum row is free (sigma = 1, map scale ``1/diag``), so its scaled residual is
+    ``max(|F_i| - a_i, 0) diag_i`` with ``F_i = (A v - b)_i / (diag_i U)`` and the allowance
+    ``a_i = ROUNDOFF_ULPS eps (|A||v| + |b|)_i / (diag_i U)``."""
     N = vn.size
     n = z.size
     U, dt = P[I_U], P[I_DT]
     inf = math.inf
-    finite = True
     for i in range(n):
         if not math.isfinite(z[i]):
-            finite = False
-    if not finite:
-        for j in range(5):
-            out[j] = inf
-        return
+            for j in range(5):
+                out[j] = inf
+            return
     free_rate = P[I_FREE] != 0.0
     has_floor = P[I_FLOOR] != 0.0
     rate = z[N] if free_rate else z[N] - z[N + 1]
     h = max(P[I_HN] + dt * U * rate, P[I_HARR])
     k, A, dts, wall2 = _scalars(P, h)
-    nat = 0.0
-    feas = 0.0
-    comp = 0.0
+    old = 0.0 if P[I_REST] != 0.0 else 1.0
+    pw, pe, E, es = K[0], K[1], K[2], K[3]
+    tiny = ROUNDOFF_ULPS * _EPS
     eq = 0.0
     scaled = 0.0
-    tiny = ROUNDOFF_ULPS * _EPS
-    bad = False
+    v_prev = 0.0
+    vi = U * z[0]
     for i in range(N):
-        lower, diag, upper, rhs = _row(P, K, vn, i, k, A, h, dts, wall2)
-        vi = U * z[i]
-        Av = diag * vi
-        T = abs(diag * vi) + abs(rhs)
-        if i > 0:
-            t = lower * (U * z[i - 1])
-            Av += t
-            T += abs(t)
-        if i < N - 1:
-            t = upper * (U * z[i + 1])
-            Av += t
-            T += abs(t)
+        v_next = U * z[i + 1] if i < N - 1 else 0.0
+        if i == 0:
+            pw0 = pw[0]
+            lower = 0.0
+            diag = 1.0 + k * 2.0 * pw0 + 0.25 * A
+            upper = -k * 2.0 * pw0 - 0.25 * A
+        else:
+            pei = pe[i]
+            pwi = pw[i]
+            AE = A * E[i]
+            lower = -k * pei + AE
+            diag = 1.0 + k * (pei + pwi)
+            upper = -k * pwi - AE
+        rhs = (dts - wall2 * es[i]) + old * vn[i]
+        t0 = diag * vi
+        t1 = lower * v_prev
+        t2 = upper * v_next
+        Av = t0 + t1 + t2
         F = (Av - rhs) / diag / U
-        if not math.isfinite(F):
-            bad = True
         aF = abs(F)
-        nat = max(nat, aF)
-        eq = max(eq, aF)
-        # the verdict's row: (|F| - allowance) / (1/diag) with sigma = 1 on a free row
-        a = tiny * T / (diag * U)
-        Fv = max(aF - a, 0.0)
-        scaled = max(scaled, abs(Fv / (1.0 / diag)))
+        if not aF <= inf:  # NaN
+            aF = inf
+        if aF > eq:
+            eq = aF
+        a = tiny * (abs(t0) + abs(rhs) + abs(t1) + abs(t2)) / (diag * U)
+        s = max(aF - a, 0.0) / (1.0 / diag)
+        if s > scaled:
+            scaled = s
+        v_prev = vi
+        vi = v_next
+    nat = eq
+    feas = 0.0
+    comp = 0.0
+    bad = not eq < inf
     # the pair rows
-    vl = U * z[N - 1]
-    gb = shear(P, K, vn, vl, h)
+    gb = shear(P, K, vn, U * z[N - 1], h)
     ell = P[I_ELL]
     gm = gamma_max(P, h)
     gam = gm if gm > 0.0 else max(abs(U * z[0]) / h, U / h)
     ell_h = max(P[I_HN], h, P[I_HSC])
     rate_scale = ell_h / (dt * U)
     pair_scale = ell * gam / U
-    npair = n - N
-    for j in range(npair):
+    for j in range(n - N):
         zi = z[N + j]
         if free_rate:
             F = -ell * gb / U
@@ -308,45 +318,129 @@ def residuals(P, K, vn, z, out):
         if ub < inf:
             comp = max(comp, abs((ub - zi) * min(F, 0.0)))
         zt = zi / sv
-        s = abs(zt - min(max(zt - F / sm, lb / sv), ub / sv))
-        if not s <= inf:  # NaN
-            s = inf
-        scaled = max(scaled, s)
+        sc = abs(zt - min(max(zt - F / sm, lb / sv), ub / sv))
+        if not sc <= inf:  # NaN
+            sc = inf
+        scaled = max(scaled, sc)
     if bad:
         for j in range(5):
             out[j] = inf
         return
-    if not scaled < inf:
-        scaled = inf
     out[0] = nat
     out[1] = feas
     out[2] = comp
     out[3] = eq
-    out[4] = scaled
+    out[4] = scaled if scaled < inf else inf
 
 
-def profile(v, h, N, u):
-    """``u = (v, 0)`` and ``(max shear rate over the cells, discharge)`` of the profile at
-    ``h > 0`` (as ``MovingGrid._make_state``, in one pass)."""
+def pack(P, K, vn, S, h, z):
+    """``z`` of the momentum solution at ``h`` (``S`` holds its forward sweep): one
+    back-substitution and the rates (as :meth:`MovingGridStep.pack`)."""
+    N = vn.size
+    U, dt, hn = P[I_U], P[I_DT], P[I_HN]
+    back(S, z, U)
+    if P[I_FREE] != 0.0:
+        z[N] = (h - hn) / dt / U
+        return
+    z[N] = max(h - hn, 0.0) / dt / U
+    z[N + 1] = max(hn - h, 0.0) / dt / U
+    if P[I_FLOOR] != 0.0:
+        phi = 0.0
+        if h >= P[I_H]:
+            gb = shear(P, K, vn, S[1, N - 1], h)
+            phi = max(-P[I_ELL] * (gamma_max(P, h) - gb), 0.0)
+        z[N + 2] = phi / U
+
+
+#: Modes of :func:`thickness` (0: undecided, the Python search decides).
+UNDECIDED, BYPASS, FLOOR, ENTRAIN, DETRAIN = 0, 1, 2, 3, 4
+
+
+def thickness(P, K, vn, S, guess, rtol, max_secant, roundoff, mode_tol, z):
+    """The bypass test and the secant search of
+    :meth:`lcp_basal.solvers.enumeration.Enumeration._solve_python` in one call, for a step
+    with ``h_n > 0`` and a predicted thickness ``guess`` (NaN: none).
+
+    Returns ``(mode, h, evaluations)`` and fills ``z`` (the answer, as ``pack``) when the mode
+    is decided; ``mode = UNDECIDED`` leaves the step to the Python search (the bracketing)."""
+    hn = P[I_HN]
+    has_floor = P[I_FLOOR] != 0.0
+    H = P[I_H] if has_floor else math.inf
+    gb = bypass(P, K, vn, S, S[2])
+    evals = 1
+    gm = gamma_max(P, hn)
+    slack = mode_tol * max(gm, abs(S[2, 0]) / hn)
+    entrain = False
+    if hn >= H:
+        if gb >= -slack:
+            pack(P, K, vn, S, hn, z)
+            return FLOOR, hn, evals
+    elif gb > gm + slack:
+        entrain = True
+    elif not gb < -slack:
+        pack(P, K, vn, S, hn, z)
+        return BYPASS, hn, evals
+    if entrain:
+        code, h, n = secant(P, K, vn, S, True, hn, gb - gm, guess, hn, H, rtol, max_secant,
+                            roundoff)
+    else:
+        code, h, n = secant(P, K, vn, S, False, hn, gb, guess, P[I_HARR], hn, rtol,
+                            max_secant, roundoff)
+    evals += n
+    if code == 0:
+        return UNDECIDED, 0.0, evals
+    mode = ENTRAIN if entrain else DETRAIN
+    if entrain and has_floor and H - h <= 1e-12 * H:  # lands on the floor to round-off
+        h, code, mode = H, 2, FLOOR
+    if h < P[I_HARR]:  # an arrest ends on the thinning bound h_arrest
+        h, code = P[I_HARR], 2
+    if code == 2:  # the workspace does not hold the sweep at h
+        forward(P, K, vn, S, h)
+        evals += 1
+    pack(P, K, vn, S, h, z)
+    return mode, h, evals
+
+
+def profile(P, K, vn, z, h, eta, u, y):
+    """The profile of a step's answer ``z`` at ``h > 0`` (as ``MovingGrid.read``'s
+    ``unpack`` and ``_make_state``, in one pass): ``u = (U z_0..U z_{N-1}, 0)``, ``y = eta
+    h``; returns ``(gamma_b, max shear rate over the cells, discharge)``."""
+    N = vn.size
+    U = P[I_U]
+    for i in range(N):
+        u[i] = U * z[i]
+        y[i] = eta[i] * h
+    u[N] = 0.0
+    y[N] = eta[N] * h
+    gb = shear(P, K, vn, u[N - 1], h)
     dy = h / N
     smax = -math.inf
     q = 0.0
-    for i in range(N):
-        u[i] = v[i]
-    u[N] = 0.0
     for i in range(N):
         s = -(u[i + 1] - u[i]) / dy
         if s > smax:
             smax = s
         q += 0.5 * (u[i + 1] + u[i])
-    return smax, h * (q / N)
+    return gb, smax, h * (q / N)
+
+
+def absmax(v):
+    """``max |v_i|`` (0 for an empty ``v``; NaN if any entry is NaN, as numpy's max)."""
+    m = 0.0
+    for x in v:
+        a = abs(x)
+        if not a <= m:
+            if a != a:
+                return a
+            m = a
+    return m
 
 
 #: the entry points (compiled) and the functions they call (registered as jitable)
 _FUNCTIONS = ("forward", "back", "shear", "reduced", "bypass", "secant", "residuals",
-              "profile")
-_CALLED = ("_coefficients", "_row", "_scalars", "gamma_max", "forward", "back", "shear",
-           "reduced")
+              "pack", "thickness", "profile", "absmax")
+_CALLED = ("_coefficients", "_scalars", "gamma_max", "forward", "back", "shear",
+           "reduced", "bypass", "secant", "pack")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -409,14 +503,20 @@ def _warm(ns):
     P[I_HSC], P[I_UB] = 0.001, 1.0
     K = np.ones((4, N))
     vn = np.zeros(N)
-    S = np.empty((2, N))
+    S = np.empty((3, N))
     x = np.empty(N)
+    z = np.zeros(N + 2)
     ns.bypass(P, K, vn, S, x)
     ns.secant(P, K, vn, S, True, 0.01, 1.0, 0.011, 0.01, math.inf, 4e-15, 3, 1e-10)
-    ns.residuals(P, K, vn, np.zeros(N + 2), np.empty(5))
-    ns.profile(x, 0.01, N, np.empty(N + 1))
+    ns.thickness(P, K, vn, S, 0.011, 4e-15, 3, 1e-10, 1e-11, z)
+    ns.residuals(P, K, vn, z, np.empty(5))
+    ns.profile(P, K, vn, z, 0.01, np.ones(N + 1), np.empty(N + 1), np.empty(N + 1))
     ns.reduced(P, K, vn, S, 0.01, False)
     ns.back(S, x, 1.0)
+    ns.pack(P, K, vn, S, 0.01, z)
+    ns.shear(P, K, vn, 0.1, 0.01)
+    ns.forward(P, K, vn, S, 0.01)
+    ns.absmax(vn)
 
 
 def get(kind: str = "auto"):

@@ -357,7 +357,10 @@ class MovingGridStep(_Equations, ParametricMCP, ThicknessStep):
         self.free_rate = self.fragile and H is None
         # velocity scale of this step: the MCP is posed in z = (velocities, rates)/U and F/U,
         # so residuals and solver tolerances are relative, whatever the scene
-        vmax = max(float(self.v_n.max()), -float(self.v_n.min())) if N else 0.0
+        if kernels is not None:
+            vmax = kernels.absmax(self.v_n)
+        else:
+            vmax = max(float(self.v_n.max()), -float(self.v_n.min())) if N else 0.0
         U = max(vmax, abs(self.G) * self.dt, g_perp * (tan_phi_e - tan_phi_c) * self.dt)
         self.U = U if U > 0.0 and math.isfinite(U) else 1.0
         self._n_pairs = 1 if self.free_rate else (2 if H is None else 3)
@@ -378,12 +381,14 @@ class MovingGridStep(_Equations, ParametricMCP, ThicknessStep):
     #: on first use: the exact route never reads them, and building them is most of the cost
     #: of posing a step.
     _MCP_DATA = frozenset({"lb", "ub", "p", "F_p", "jac_p", "jac", "scale"})
+    #: the core's residuals need no dual (not a QP)
+    residuals_need_dual = False
 
     def __getattr__(self, name):
         if name in MovingGridStep._MCP_DATA and "lb" not in self.__dict__:
             self._build_mcp()
             return getattr(self, name)
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        raise AttributeError(name)
 
     def _build_mcp(self):
         N, H = self.N, self.H
@@ -531,6 +536,13 @@ class MovingGridStep(_Equations, ParametricMCP, ThicknessStep):
         else:
             h = self.h_n + self.dt * U * (z[N] - z[N + 1])
         return v, h
+
+    def thickness_of(self, z) -> float:
+        """The new thickness of an MCP vector ``z`` [m] (as :meth:`unpack`)."""
+        N, U = self.N, self.U
+        if self.free_rate:
+            return self.h_n + self.dt * U * float(z[N])
+        return self.h_n + self.dt * U * (float(z[N]) - float(z[N + 1]))
 
     def pack(self, v, h_new):
         U = self.U
@@ -731,6 +743,8 @@ class MovingGrid(Formulation):
         return min(h, scene.h_e(t), math.inf if scene.H is None else scene.H)
 
     def read(self, scene, state: State, problem: MovingGridStep, solution, t_new: float) -> State:
+        if problem.kernels is not None:
+            return self._read_compiled(problem, solution, t_new)
         v, h = problem.unpack(solution.z)
         mode = solution.info.get("mode")
         tol = solution.tol if solution.tol is not None else 0.0
@@ -754,6 +768,30 @@ class MovingGrid(Formulation):
         _, P, K, vn, _ = problem.bind()
         gb = k.shear(P, K, vn, v[-1], h) if h > 0.0 else 0.0
         return self._make_state(t_new, h, v, e, d, mode, gb, k)
+
+    def _read_compiled(self, problem: MovingGridStep, solution, t_new: float) -> State:
+        """:meth:`read` on the compiled route: the same decisions, and the profile, its
+        basal and largest shear rates and its discharge in one compiled pass."""
+        z = solution.z
+        h = problem.thickness_of(z)
+        mode = solution.info.get("mode")
+        tol = solution.tol if solution.tol is not None else 0.0
+        h = settle(problem, h, tol, exact=mode is not None)
+        if mode is None or mode in ("entrain", "detrain"):
+            mode = _classify(problem, None, h, tol)
+        if h == 0.0:
+            e, d = 0.0, problem.h_n / problem.dt
+            return self._make_state(t_new, 0.0, None, e, d, "rest", 0.0)
+        e = max(h - problem.h_n, 0.0) / problem.dt
+        d = max(problem.h_n - h, 0.0) / problem.dt
+        k, P, K, vn, _ = problem.bind()
+        N = self.cells
+        u = np.empty(N + 1)
+        y = np.empty(N + 1)
+        gb, smax, q = k.profile(P, K, vn, z, h, _nodes(N), u, y)
+        return State(t=t_new, h=h, y=y, u=u, e=e, d=d, mode=mode,
+                     surface_velocity=float(u[0]), discharge=q, basal_shear_rate=float(gb),
+                     max_shear_rate=max(smax, gb), data=None)
 
     def warm_start(self, state: State, previous: State) -> dict | None:
         if previous.h > 0.0 and state.h > 0.0:

@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import math
 import time
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,7 +56,7 @@ from scipy.optimize import brentq
 
 from ..errors import SettingError, UnsupportedProblem
 from ..problems import LCP, MLCP, QP, LinearMCP, ThicknessStep, mcp_view
-from ..problems.residuals import linear_scales
+from ._bases import enumerate_bases
 from .base import Solution, Solver, Status
 
 __all__ = ["Enumeration"]
@@ -65,6 +64,9 @@ __all__ = ["Enumeration"]
 #: Relative change of the thickness below which a secant search that stops reducing ``|r|``
 #: has reached the round-off of ``r`` (see :meth:`Enumeration._secant`).
 _ROUNDOFF = 1e-10
+
+#: The modes of the compiled thickness kernel, by its code (0: undecided).
+_MODES = (None, "bypass", "floor", "entrain", "detrain")
 
 
 @dataclass(frozen=True)
@@ -145,56 +147,24 @@ class Enumeration(Solver):
         return self._solve_python(p, warm_start)
 
     def _solve_compiled(self, p, warm_start, session):
-        """The bypass test and the secant search of :meth:`_solve_python` on a step that
-        carries compiled reduced maps (``p.compiled``: the moving grid's kernels), each in one
-        compiled call, on the buffers of the run (``session.store``). ``None`` where the
-        Python search must decide (a start from rest, a secant search that gives no answer):
-        it then runs from the beginning, on the step's numpy maps."""
-        hn = p.h_n
-        if not hn > 0.0:
+        """The bypass test and the secant search of :meth:`_solve_python` in one compiled
+        call (the moving grid's ``thickness`` kernel, the same rules), on the buffers of the
+        run (``session.store``), for a step that carries compiled reduced maps
+        (``p.compiled``). ``None`` where the Python search must decide (a start from rest, a
+        secant search that gives no answer, ``predict=False``): it then runs from the
+        beginning, on the step's numpy maps."""
+        if not (p.h_n > 0.0 and self.predict):
             return None
         t0 = time.perf_counter()
         k, P, K, vn, S = p.bind(None if session is None else session.store)
-        H = math.inf if p.H is None else p.H
-        gb = k.bypass(P, K, vn, S, S[2])
-        evals = 1
-        gm = p.gamma_max(hn)
-        slack = self.mode_tol * max(gm, abs(float(S[2, 0])) / hn)
-        if hn >= H:
-            if gb >= -slack:
-                return self._compiled_answer(p, hn, "floor", evals, True, t0)
-            entrain = False
-        elif gb > gm + slack:
-            entrain = True
-        elif gb < -slack:
-            entrain = False
-        else:
-            return self._compiled_answer(p, hn, "bypass", evals, True, t0)
-        if not self.predict:
+        guess = p.h_guess
+        z = np.empty(p.n)
+        mode, h, evals = k.thickness(P, K, vn, S, math.nan if guess is None else guess,
+                                     self.rtol, self.max_secant, _ROUNDOFF, self.mode_tol, z)
+        if mode == 0:
             return None
-        guess = getattr(p, "h_guess", None)
-        guess = math.nan if guess is None else float(guess)
-        if entrain:
-            code, h, n = k.secant(P, K, vn, S, True, hn, gb - gm, guess, hn, H, self.rtol,
-                                  self.max_secant, _ROUNDOFF)
-        else:
-            code, h, n = k.secant(P, K, vn, S, False, hn, gb, guess, p.h_arrest, hn,
-                                  self.rtol, self.max_secant, _ROUNDOFF)
-        evals += n
-        if code == 0:
-            return None
-        if entrain and p.H is not None and H - h <= 1e-12 * H:
-            return self._compiled_answer(p, H, "floor", evals, False, t0)
-        return self._compiled_answer(p, h, "entrain" if entrain else "detrain", evals,
-                                     code == 1, t0)
-
-    @staticmethod
-    def _compiled_answer(p, h, mode, evals, swept, t0) -> Solution:
-        if h < p.h_arrest:  # an arrest ends on the thinning bound h_arrest
-            h, swept = p.h_arrest, False
-        z = p.packed(h, swept)
-        return Solution(z=z, status=Status.SOLVED, message=mode,
-                        iterations=evals + (0 if swept else 1),
+        mode = _MODES[mode]
+        return Solution(z=z, status=Status.SOLVED, message=mode, iterations=evals,
                         solve_time=time.perf_counter() - t0, info={"mode": mode, "h": h})
 
     def _solve_python(self, p: ThicknessStep, warm_start) -> Solution:
@@ -378,76 +348,20 @@ class Enumeration(Solver):
                 f"solver 'enumeration' would enumerate {count} complementary bases for this "
                 f"{type(problem).__name__} (n = {n}), more than max_bases = {self.max_bases}; "
                 "use lemke or casadi_newton, or raise max_bases")
-        optional = [i for i in range(n) if 0 in states[i] and len(states[i]) > 1]
-        always = [i for i in range(n) if states[i] == (0,)]
-        tried = singular = 0
-        for k in range(len(optional) + 1):
-            for inner in itertools.combinations(optional, k):
-                I = np.array(sorted(always + list(inner)), dtype=int)
-                Bset = np.setdiff1d(np.arange(n), I)
-                bound_choices = [tuple(s for s in states[i] if s != 0) for i in Bset]
-                for choice in itertools.product(*bound_choices):
-                    tried += 1
-                    choice = np.array(choice, dtype=int)
-                    zB = np.where(choice < 0, lb[Bset], ub[Bset]) if Bset.size else np.zeros(0)
-                    z, was_singular = self._basis(M, q, lb, ub, I, Bset, choice, zB)
-                    singular += was_singular
-                    if z is not None:
-                        zz, info = view.lift(z)
-                        info.update(bases_tried=tried, singular_bases=singular,
-                                    interior=I.tolist())
-                        msg = f"basis {tried} of {count} accepted"
-                        return Solution(z=zz, status=Status.SOLVED, message=msg,
-                                        iterations=tried,
-                                        solve_time=time.perf_counter() - t0, info=info)
+        z, tried, singular, interior = enumerate_bases(
+            M, q, lb, ub, states, self.feas_tol, self.singular_rcond, self._feasible)
+        if z is not None:
+            zz, info = view.lift(z)
+            info.update(bases_tried=tried, singular_bases=singular, interior=interior)
+            return Solution(z=zz, status=Status.SOLVED,
+                            message=f"basis {tried} of {count} accepted", iterations=tried,
+                            solve_time=time.perf_counter() - t0, info=info)
         z, info = view.lift(np.zeros(n))
         return Solution(z=np.full(z.size, np.nan), status=Status.NO_SOLUTION,
                         message=f"none of the {count} complementary bases yields a solution "
                                 f"({singular} singular ones decided by linear feasibility)",
                         iterations=tried, solve_time=time.perf_counter() - t0,
                         info={**info, "bases_tried": tried, "singular_bases": singular})
-
-    def _basis(self, M, q, lb, ub, I, Bset, choice, zB):
-        """The solution of one basis (or None), and whether its system was singular."""
-        from scipy.linalg import lapack
-        n = q.size
-        z = np.zeros(n)
-        z[Bset] = zB
-        singular = False
-        if I.size:
-            rhs = -(q[I] + M[np.ix_(I, Bset)] @ zB)
-            A = M[np.ix_(I, I)]
-            r = np.abs(A).max(axis=1)
-            c = np.abs(A / np.where(r > 0, r, 1.0)[:, None]).max(axis=0)
-            if np.any(r == 0) or np.any(c == 0):
-                singular = True
-            else:
-                As = A / r[:, None] / c[None, :]
-                lu, piv, info = lapack.dgetrf(As)
-                rcond = 0.0
-                if info == 0:
-                    rcond, _ = lapack.dgecon(lu, np.abs(As).sum(axis=0).max(), norm="1")
-                if info != 0 or rcond < self.singular_rcond:
-                    singular = True
-                else:
-                    y, _ = lapack.dgetrs(lu, piv, rhs / r)
-                    z[I] = y / c
-            if singular:
-                zI = self._feasible(M, q, lb, ub, I, Bset, choice, zB)
-                if zI is None:
-                    return None, True
-                z[I] = zI
-        tz = self.feas_tol * (1.0 + np.abs(z))
-        if np.any(z < lb - tz) or np.any(z > ub + tz):
-            return None, singular
-        w = M @ z + q
-        # per row, relative to the size of that row's terms (the verdict's row scale): a
-        # global scale would accept w_i = -6 as zero next to a row with q = 1e11
-        tw = self.feas_tol * linear_scales(M, q, z)[Bset]
-        wB = w[Bset]
-        if np.any((choice < 0) & (wB < -tw)) or np.any((choice > 0) & (wB > tw)):
-            return None, singular
-        return np.clip(z, lb, ub), singular
 
     @staticmethod
     def _feasible(M, q, lb, ub, I, Bset, choice, zB):
