@@ -41,8 +41,10 @@ an LCP and ``2^m`` for an MLCP with ``m`` pairs. For each basis the interior com
 lies in its bounds and each bound component has ``F`` of the right sign. A basis whose system is
 singular (``rcond < singular_rcond``) is decided by a linear feasibility problem instead (HiGHS),
 so the search is complete: when no basis is accepted the problem has no solution
-(:attr:`Status.NO_SOLUTION`). Bases are tried with the fewest interior components first; the
-first accepted one is returned. Problems with more than ``max_bases`` bases are refused.
+(:attr:`Status.NO_SOLUTION`). Bases are tried with the fewest interior components first, all
+those of one level solved together by batched LAPACK (:mod:`lcp_basal.solvers._bases`), regular
+bases before singular ones (a singular basis costs a linear program); the first accepted one is
+returned. Problems with more than ``max_bases`` bases are refused.
 """
 
 from __future__ import annotations
