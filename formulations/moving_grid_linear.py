@@ -120,9 +120,9 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import lapack
 
-from lcp_basal.errors import ConvergenceError, SettingError, ValidityWarning
+from lcp_basal.errors import ConvergenceError, ProblemDataError, SettingError, ValidityWarning
 from lcp_basal.formulation import Request, State
-from lcp_basal.problems import QP
+from lcp_basal.problems import QP, Residuals
 from lcp_basal_formulations.moving_grid import MovingGrid, MovingGridStep, _classify, settle
 
 __all__ = ["MovingGridLinear", "MovingGridLinearStep", "LagRecord", "LAG_ERROR_MAX",
@@ -158,9 +158,24 @@ class LagRecord:
     violations: int = 0
 
 
+#: ``A`` of the lagged QP (rows ``e >= 0``, ``d >= 0``, ``l <= e - d <= u``), dense and read-only
+_A = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, -1.0]])
+_A.flags.writeable = False
+#: The same in OSQP's CSC order (columns e, d: rows 0, 2 and 1, 2)
+_A_CSC_DATA = np.array([1.0, 1.0, 1.0, -1.0])
+_A_CSC_DATA.flags.writeable = False
+
+
 class MovingGridLinearStep(QP):
     """One linearly implicit step as the dimensionless QP in ``x = (e, d)/R`` of the module
     docstring.
+
+    Its data are posed directly (dense 2 x 2 ``P``, 3 x 2 ``A``: they are valid by
+    construction, so the generic QP checks are skipped; a non-finite number raises
+    :class:`~lcp_basal.errors.ProblemDataError` as they would). For OSQP it offers its fixed
+    sparsity pattern (``osqp_pattern``, ``osqp_csc``, ``osqp_Px``, ``osqp_Ax``: the lean route
+    of :mod:`lcp_basal.solvers.osqp_`), and its KKT residuals in closed form
+    (:meth:`residuals`, the core's definition, checked against the generic one).
 
     Attributes
     ----------
@@ -178,40 +193,126 @@ class MovingGridLinearStep(QP):
         The fully implicit step it lags (the same data; used to check the lag).
     """
 
-    def __init__(self, nonlinear: MovingGridStep):
+    #: OSQP's lean route: the upper triangle of ``P`` is always ``[[p, -p], [., p]]`` and ``A``
+    #: the constant above, so every step has the same CSC pattern (explicit zeros kept)
+    osqp_pattern = ("moving_grid_linear", 2, 3)
+
+    def __init__(self, nonlinear):
         self.step = nl = nonlinear
         hn, dt, de = nl.h_n, nl.dt, nl.deta
         self.h_n, self.dt, self.H = hn, dt, nl.H
+        N = nl.N
         lower, diag, upper, b0 = nl._system(hn)  # a = 0 at h = h^n
-        vn = np.concatenate((nl.v_n, [0.0]))
-        b1 = np.empty(nl.N)
-        b1[0] = dt * (vn[1] - vn[0]) / (4.0 * hn)
-        b1[1:] = dt * nl.eta[1:] * (vn[2:] - vn[:-2]) / (2.0 * de * hn)
-        rhs = np.column_stack((b0, b1))
-        _, _, _, x, info = lapack.dgtsv(lower[1:], diag, upper[:-1], rhs)
+        v_n = nl.v_n
+        rhs = np.empty((2, N)).T  # Fortran order: what gtsv takes without a copy
+        rhs[:, 0] = b0
+        b1 = rhs[:, 1]
+        b1[0] = dt * (v_n[1] - v_n[0]) / (4.0 * hn)
+        b1[1:N - 1] = dt * nl.eta[1:N - 1] * (v_n[2:] - v_n[:N - 2]) / (2.0 * de * hn)
+        b1[N - 1] = dt * nl.eta[N - 1] * (0.0 - v_n[N - 2]) / (2.0 * de * hn)
+        _, _, _, x, info = lapack.dgtsv(lower[1:], diag, upper[:-1], rhs, overwrite_b=True)
         if info != 0:  # pragma: no cover
             raise np.linalg.LinAlgError(f"gtsv failed (info = {info})")
         self.v0, self.v1 = x[:, 0], x[:, 1]
         c, _ = nl._coefficients(hn)
         self.t_v = 1.0 / c
         w = 1.0 - 0.25 * de
-        self.g0 = nl.basal_shear_rate(self.v0, hn)
-        self.g1 = (nl.basal_shear_rate(self.v0 + self.v1, hn) - self.g0
-                   - w * nl.v_n[-1] / (2.0 * c * hn ** 2))
-        self.gmax = nl.gamma_max(hn)
-        ell = nl.ell
-        self.ell = ell
-        self.k = -ell * self.g1
-        self.convex = self.k >= 0.0
+        self.g0 = g0 = float(nl.basal_shear_rate(self.v0, hn))
+        self.g1 = float(nl.basal_shear_rate(self.v0 + self.v1, hn) - g0
+                        - w * v_n[-1] / (2.0 * c * hn ** 2))
+        self.gmax = gmax = float(nl.gamma_max(hn))
+        self.ell = ell = nl.ell
+        self.k = k = -ell * self.g1
+        self.convex = k >= 0.0
         # the dimensionless QP of the module docstring: x = (e, d)/R, objective / (R ell Gamma)
-        self.gamma_scale = gam = max(self.gmax, nl.U / hn)
-        stiff = max(1.0, self.k / (dt * gam))
+        self.gamma_scale = gam = max(gmax, nl.U / hn)
+        stiff = max(1.0, k / (dt * gam))
         self.rate_scale = R = ell / (dt * stiff)
-        P = (self.k / (dt * gam * stiff)) * np.array([[1.0, -1.0], [-1.0, 1.0]])
-        q = np.array([(self.gmax - self.g0) / gam, self.g0 / gam])
-        A = sp.csr_matrix(np.array([[1.0, 0.0], [0.0, 1.0], [1.0, -1.0]]))
-        up = np.inf if nl.H is None else (nl.H - hn) / (dt * R)
-        super().__init__(P, q, A, l=[0.0, 0.0, -hn / (dt * R)], u=[np.inf, np.inf, up])
+        p = k / (dt * gam * stiff)
+        lo = -hn / (dt * R)
+        up = math.inf if nl.H is None else (nl.H - hn) / (dt * R)
+        qe, qd = (gmax - g0) / gam, g0 / gam
+        if not math.isfinite(p + qe + qd + lo + (0.0 if nl.H is None else up)):
+            raise ProblemDataError(
+                f"the lagged step from h^n = {hn:.6g} m over dt = {dt:.6g} s has non-finite "
+                f"data (P = {p!r}, q = ({qe!r}, {qd!r}), bounds {lo!r}, {up!r}); check the "
+                "scene's parameters and the old profile for NaN or inf")
+        self._p, self._qe, self._qd, self._lo, self._up = p, qe, qd, lo, up
+        # the QP's attributes (QP.__init__ checks data that are valid here by construction)
+        self.P = np.array([[p, -p], [-p, p]])
+        self.q = np.array([qe, qd])
+        self.A = _A
+        self.l = np.array([0.0, 0.0, lo])
+        self.u = np.array([math.inf, math.inf, up])
+        self.x0 = self.y0 = None
+        self._kkt = self._layout = None
+        self.osqp_Px = np.array([p, -p, p])
+        self.osqp_Ax = _A_CSC_DATA
+
+    def osqp_csc(self):
+        """``(triu(P), A)`` as scipy CSC matrices in the pattern of ``osqp_Px, osqp_Ax``
+        (explicit zeros kept), for OSQP's setup."""
+        P = sp.csc_matrix((self.osqp_Px.copy(), np.array([0, 0, 1]), np.array([0, 1, 3])),
+                          shape=(2, 2))
+        A = sp.csc_matrix((self.osqp_Ax.copy(), np.array([0, 2, 1, 2]), np.array([0, 2, 4])),
+                          shape=(3, 2))
+        return P, A
+
+    def residuals(self, x, y=None) -> Residuals:
+        """The core's KKT residuals of ``(x, y)`` (:meth:`QP.residuals`, the same definition
+        and the same operations: :meth:`~lcp_basal.problems.kkt.KKTLayout.residuals` on this
+        QP's rows ``x_e >= 0``, ``x_d >= 0``, ``lo <= x_e - x_d [<= up]``), written out in
+        float arithmetic: 1.5 gtsv floors at N = 200 instead of 18-30 for the generic
+        evaluation's forty small numpy operations. ``tests/test_osqp_lean.py`` checks both
+        agree (to 1e-15 of each row's scale) at random points, feasible or not. Without a dual,
+        or for a point that is not two finite numbers, the generic evaluation."""
+        if y is None or len(x) != 2 or len(y) != 3:
+            return QP.residuals(self, x, y)
+        xe, xd = float(x[0]), float(x[1])
+        y0, y1, y2 = float(y[0]), float(y[1]), float(y[2])
+        if not math.isfinite(xe + xd + y0 + y1 + y2):
+            return QP.residuals(self, x, y)
+        p, qe, qd, lo, up = self._p, self._qe, self._qd, self._lo, self._up
+        floor = up != math.inf
+        # KKT pair multipliers (OSQP's dual, lower rows h = -1, the upper row h = +1, >= 0)
+        l0, l1, l2 = max(-y0, 0.0), max(-y1, 0.0), max(-y2, 0.0)
+        l3 = max(y2, 0.0) if floor else 0.0
+        k0, k1, k2 = -l0, -l1, -l2 + l3  # the dual rebuilt from them
+        ax = xe - xd
+        # F: P x + q + A'y (the free rows), then the rows' slacks
+        F = [p * xe + -p * xd + qe + (k0 + k2), -p * xe + p * xd + qd + (k1 - k2),
+             xe, xd, ax - lo]
+        if not math.isfinite(F[0] + F[1] + F[4]):
+            inf = math.inf
+            return Residuals(inf, inf, inf, inf, inf)
+        a2 = l2 + l3
+        axa = abs(xe) + abs(xd)
+        pa = abs(p) * axa
+        terms = [pa + (l0 + a2), pa + (l1 + a2), abs(xe), abs(xd), axa]
+        qk = [qe, qd, 0.0, 0.0, lo]
+        z = [xe, xd, l0, l1, l2]
+        if floor:
+            F.append(-(ax - up))
+            terms.append(axa)
+            qk.append(up)
+            z.append(l3)
+        nat = sc = comp = 0.0
+        for i in range(len(z)):
+            zi, Fi = z[i], F[i]
+            s = max(1.0, abs(qk[i]), terms[i])
+            zt = zi / s
+            if i < 2:  # free rows
+                nat = max(nat, abs(zi - (zi - Fi)))
+                sc = max(sc, abs(zt - (zt - Fi / s)))
+            else:  # pairs 0 <= lam_i ⊥ F_i >= 0
+                nat = max(nat, abs(zi - max(zi - Fi, 0.0)))
+                sc = max(sc, abs(zt - max(zt - Fi / s, 0.0)))
+                comp = max(comp, abs(zi * max(Fi, 0.0)))
+        if not math.isfinite(sc):
+            sc = math.inf
+        eqs = max(abs(F[0]), abs(F[1]))
+        return Residuals(natural=nat, feasibility=0.0, complementarity=comp, equations=eqs,
+                         scaled=sc)
 
     def velocities(self, x) -> tuple[np.ndarray, float]:
         """Velocities [m/s] and new thickness [m] from the QP's ``x = (e, d)/R``."""

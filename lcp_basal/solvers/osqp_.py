@@ -15,8 +15,33 @@ setup) -- and starts from the previous solution (OSQP's ``warm_starting``), or f
 solve discards the session's workspaces (the core does), so a problem that left OSQP in a bad
 state cannot spoil later ones.
 
-OSQP 1.x prints a few messages from C even with ``verbose=False`` (e.g. about polishing); they
-are silenced at the file-descriptor level while OSQP runs.
+OSQP 1.x prints a few messages even with ``verbose=False`` ("Polishing not needed ..." through
+Python's ``sys.stdout``, errors from C); they are silenced while OSQP runs, ``sys.stdout`` and
+file descriptor 1 both. The silencer is made once per session (:class:`_Quiet`: ``/dev/null``
+opened and the C library's ``fflush`` looked up once), so each solve pays a swap and two
+``dup2`` calls (about 1.5 us) instead of opening ``/dev/null`` and loading the C library again
+(17 us).
+
+The lean route
+--------------
+A QP that declares a fixed sparsity pattern skips every per-call conversion: it offers
+
+* ``osqp_pattern``: a hashable key, equal for two problems exactly when the upper triangle of
+  ``P`` and ``A`` have the same CSC pattern (explicit zeros included);
+* ``osqp_csc()``: ``(triu(P), A)`` as scipy CSC matrices in that pattern (called once, at setup);
+* ``osqp_Px``, ``osqp_Ax``: their data in that order (numpy vectors);
+
+besides the QP's ``q, l, u``. The session keeps one OSQP workspace per pattern; a solve updates
+the vectors (``update_data_vec``: no refactorisation) and, when ``P`` or ``A`` changed, the
+matrix values (``update_data_mat``), then solves, with no scipy.sparse object, hash or
+conversion per call. It calls the workspace's extension object (``OSQP._solver``, the pybind11
+``OSQPSolver`` of osqp >= 1.0, whose ``update_data_vec``, ``update_data_mat``, ``solve``,
+``solution`` and ``info`` the public ``update``/``solve`` wrap): the wrapper's ``solve`` builds a
+namespace of the whole info struct per call and its ``update`` clips and caches copies for
+derivatives, 40 of the 70 us of a 2-variable solve. Infinite bounds are clipped to
+``OSQP_INFTY`` here, as ``update`` does. If the extension object is missing (another osqp
+version), the public ``update``/``solve`` are used. ``moving_grid_linear``'s step is such a QP:
+the route measures about 5-6 gtsv floors per solve at N = 200 (``benchmarks/README.md``).
 """
 
 from __future__ import annotations
@@ -29,7 +54,7 @@ import sys
 import time
 from collections import OrderedDict
 from types import MappingProxyType
-from dataclasses import astuple, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,7 +70,8 @@ _WORKSPACES_MAX = 16
 
 @contextlib.contextmanager
 def quiet_stdout():
-    """Send file descriptor 1 to ``/dev/null`` (C-level prints of a backend) for the block.
+    """Send file descriptor 1 (C-level prints of a backend) and ``sys.stdout`` to ``/dev/null``
+    for the block (a one-off silencer; a session's solves use :class:`_Quiet`).
 
     Process-wide while active (as any fd redirection); C's stdio buffer is flushed before the
     descriptor is restored so that nothing leaks out afterwards.
@@ -62,13 +88,75 @@ def quiet_stdout():
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
     try:
-        yield
+        # OSQP's extension prints through sys.stdout (PySys_WriteStdout), not only fd 1
+        with open(os.devnull, "w", encoding="utf-8") as null, contextlib.redirect_stdout(null):
+            yield
     finally:
         with contextlib.suppress(Exception):
             ctypes.CDLL(None).fflush(None)
         os.dup2(saved, 1)
         os.close(saved)
         os.close(devnull)
+
+
+class _Quiet:
+    """The per-session silencer of OSQP's prints. OSQP's extension prints through Python's
+    ``sys.stdout`` (``PySys_WriteStdout``: "Polishing not needed - no active set detected at
+    optimal point" on every step of a steady flow) and its C code through the C library's
+    stdio; both are sent to ``/dev/null`` while a solve runs: ``sys.stdout`` is swapped for a
+    ``/dev/null`` text stream and file descriptor 1 is pointed at ``/dev/null`` (C's stdio
+    flushed before it is restored). ``/dev/null`` is opened and the C library's ``fflush``
+    found once per session; the descriptor saved is taken per solve, so a redirection of stdout
+    between solves (e.g. by pytest) is respected. Process-wide while active, as any
+    redirection. The streams are closed when the session goes."""
+
+    def __init__(self):
+        import weakref
+        self._null = open(os.devnull, "w", encoding="utf-8")
+        self._devnull = self._null.fileno()
+        weakref.finalize(self, self._null.close)
+        try:
+            self._fflush = ctypes.CDLL(None).fflush
+        except (OSError, AttributeError):  # pragma: no cover - no C library to flush
+            self._fflush = None
+        self._saved = None
+        self._stdout = None
+
+    def __enter__(self):
+        stdout = self._stdout = sys.stdout
+        if stdout is not None:
+            try:
+                stdout.flush()
+            except Exception:  # pragma: no cover - exotic stdout objects
+                pass
+        sys.stdout = self._null
+        try:
+            self._saved = os.dup(1)
+        except OSError:  # pragma: no cover - no fd 1 (embedded interpreters)
+            self._saved = None
+            return self
+        os.dup2(self._devnull, 1)
+        return self
+
+    def __exit__(self, *exc):
+        if self._saved is not None:
+            if self._fflush is not None:
+                with contextlib.suppress(Exception):
+                    self._fflush(None)
+            os.dup2(self._saved, 1)
+            os.close(self._saved)
+            self._saved = None
+        sys.stdout = self._stdout
+        self._stdout = None
+        return False
+
+
+def _quiet(session) -> _Quiet:
+    """The session's :class:`_Quiet` (made on first use)."""
+    q = session.store.get("osqp_quiet")
+    if q is None:
+        q = session.store["osqp_quiet"] = _Quiet()
+    return q
 
 
 def _osqp():
@@ -185,6 +273,9 @@ class OSQP(Solver):
                     time_limit=self.time_limit if self.time_limit > 0 else 1e10)
 
     def _solve(self, problem, warm_start, session) -> Solution:
+        if self.reuse and getattr(problem, "osqp_pattern", None) is not None \
+                and isinstance(problem, QP):
+            return self._lean_solve(problem, warm_start, session)
         import scipy.sparse as sp
         osqp = _osqp()
         t0 = time.perf_counter()
@@ -194,20 +285,21 @@ class OSQP(Solver):
         A = sp.csc_matrix(qp.A)
         P.sort_indices()
         A.sort_indices()
-        key = (astuple(self), _pattern_hash(P), _pattern_hash(A))
+        key = (self, _pattern_hash(P), _pattern_hash(A))
         workspaces = session.store.setdefault("osqp_workspaces", OrderedDict())
         ws = workspaces.get(key) if self.reuse else None
         try:
             return self._osqp_solve(osqp, problem, view, qp, P, A, key, workspaces, ws,
-                                    warm_start, t0)
+                                    warm_start, t0, session)
         except Exception as exc:  # noqa: BLE001 - OSQP raises OSQPException/ValueError on data
             # it cannot take (singular KKT at 1e100, ...): a failure of this solve, not a crash
             return Solution(z=np.full(problem.n, np.nan), status=Status.FAILED,
                             message=f"OSQP raised {type(exc).__name__}: {exc}",
                             setup_time=time.perf_counter() - t0)
 
-    def _osqp_solve(self, osqp, problem, view, qp, P, A, key, workspaces, ws, warm_start, t0):
-        with quiet_stdout():
+    def _osqp_solve(self, osqp, problem, view, qp, P, A, key, workspaces, ws, warm_start, t0,
+                    session):
+        with _quiet(session):
             if ws is None:
                 solver = osqp.OSQP()
                 solver.setup(P, qp.q, A, qp.l, qp.u, **self.settings())
@@ -256,3 +348,98 @@ class OSQP(Solver):
             message = f"OSQP solved ({how})"
         return Solution(z=z, status=status, message=message, iterations=int(info_raw.iter),
                         setup_time=t1 - t0, solve_time=t2 - t1, info=info)
+
+    def _lean_solve(self, qp, warm_start, session) -> Solution:
+        """The lean route of the module docstring: one workspace per pattern, vectors (and
+        changed matrix values) updated in place, the extension object called directly."""
+        clock = time.perf_counter
+        t0 = clock()
+        key = ("osqp_lean", qp.osqp_pattern, self)
+        ws = session.store.get(key)
+        try:
+            with _quiet(session):
+                if ws is None:
+                    ws = self._lean_setup(qp)
+                    session.store[key] = ws
+                    how = "setup"
+                else:
+                    how = self._lean_update(ws, qp)
+                solver, ext = ws["solver"], ws["ext"]
+                x0 = None if warm_start is None else warm_start.z
+                if x0 is None and qp.x0 is not None:
+                    x0, y0 = qp.x0, qp.y0
+                elif x0 is not None:
+                    y0 = warm_start.y
+                if x0 is not None and np.size(x0) == qp.n:
+                    y0 = y0 if y0 is not None and np.size(y0) == qp.m else None
+                    solver.warm_start(x=np.asarray(x0, dtype=float),
+                                      y=None if y0 is None else np.asarray(y0, dtype=float))
+                t1 = clock()
+                if ext is not None:
+                    ext.solve()
+                    info, sol = ext.info, ext.solution
+                else:  # pragma: no cover - an osqp without the extension object
+                    res = solver.solve(raise_error=False)
+                    info, sol = res.info, res
+                # copies: the extension's buffers are overwritten by the next solve
+                x = np.array(sol.x, dtype=float)
+                y = np.array(sol.y, dtype=float)
+            t2 = clock()
+        except Exception as exc:  # noqa: BLE001 - as in the generic route
+            return Solution(z=np.full(qp.n, np.nan), status=Status.FAILED,
+                            message=f"OSQP raised {type(exc).__name__}: {exc}",
+                            setup_time=clock() - t0)
+        backend = info.status
+        status, message = _STATUS.get(backend, (Status.FAILED, f"OSQP status {backend!r}"))
+        if status is Status.SOLVED:
+            message = f"OSQP solved ({how}, lean route)"
+        else:
+            x = np.where(np.isfinite(x), x, np.nan)
+        return Solution(z=x, status=status, message=message, iterations=int(info.iter),
+                        setup_time=t1 - t0, solve_time=t2 - t1,
+                        info={"y": y, "backend_status": backend, "workspace": how,
+                              "polish_status": int(info.status_polish),
+                              "osqp_setup_time": float(info.setup_time),
+                              "osqp_solve_time": float(info.solve_time)})
+
+    def _lean_setup(self, qp) -> dict:
+        osqp = _osqp()
+        P, A = qp.osqp_csc()
+        solver = osqp.OSQP()
+        solver.setup(P, qp.q, A, qp.l, qp.u, **self.settings())
+        ext = getattr(solver, "_solver", None)
+        if not all(hasattr(ext, a) for a in ("update_data_vec", "update_data_mat", "solve",
+                                              "solution", "info")):
+            ext = None  # pragma: no cover - another osqp layout: the public API
+        return {"solver": solver, "ext": ext, "Px": np.array(qp.osqp_Px, dtype=float),
+                "Ax": np.array(qp.osqp_Ax, dtype=float), "Ax_src": qp.osqp_Ax,
+                "inf": float(solver.constant("OSQP_INFTY"))}
+
+    @staticmethod
+    def _lean_update(ws, qp) -> str:
+        """Update the workspace ``ws`` to ``qp``'s data; returns what was updated."""
+        ext, big = ws["ext"], ws["inf"]
+        Px, Ax = qp.osqp_Px, qp.osqp_Ax
+        newP = not np.array_equal(Px, ws["Px"])
+        # a read-only array seen before holds the same values (moving_grid_linear's constant A)
+        newA = not (Ax is ws["Ax_src"] and not Ax.flags.writeable) \
+            and not np.array_equal(Ax, ws["Ax"])
+        ws["Ax_src"] = Ax
+        if ext is None:  # pragma: no cover - the public API
+            upd = {"q": qp.q, "l": qp.l, "u": qp.u}
+            if newP:
+                upd["Px"] = Px
+            if newA:
+                upd["Ax"] = Ax
+            ws["solver"].update(**upd)
+        else:
+            # as OSQP.update: infinite bounds clipped to OSQP_INFTY
+            ext.update_data_vec(q=qp.q, l=np.maximum(qp.l, -big), u=np.minimum(qp.u, big))
+            if newP or newA:
+                ext.update_data_mat(P_x=Px if newP else None, P_i=None,
+                                    A_x=Ax if newA else None, A_i=None)
+        if newP:
+            ws["Px"] = np.array(Px, dtype=float)
+        if newA:
+            ws["Ax"] = np.array(Ax, dtype=float)
+        return "update matrices" if newP or newA else "update vectors"

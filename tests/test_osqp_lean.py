@@ -1,0 +1,159 @@
+"""The lean OSQP route of moving_grid_linear (issue 15): the QP posed directly, its residuals in
+closed form, OSQP's workspace updated in vectors only, stdout silenced by a per-session
+silencer.
+
+References are independent computations: the generic QP checks and KKT residuals of the core
+(``lcp_basal.problems.QP``), OSQP's generic route (scipy.sparse matrices, pattern hashes), and
+moving_grid/enumeration (the exact step) for the runs.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+import lcp_basal
+from lcp_basal import registry
+from lcp_basal.problems import QP
+from lcp_basal.solvers.osqp_ import _Quiet
+from lcp_basal_formulations.moving_grid_linear import MovingGridLinear, MovingGridLinearStep
+
+SCENES = ("trento-brittle-start", "columbia-decelerating", "parez-fragile-start", "parez-stop")
+
+
+def _steps(scene_name, cells=24, n=12, dt=0.01):
+    """The lagged QPs of the first ``n`` steps of a run (from rest: the later steps)."""
+    scene = lcp_basal.builtin_scene(scene_name)
+    form = MovingGridLinear(cells=cells)
+    state = form.initial_state(scene)
+    enum = registry.solver("enumeration")
+    osqp = registry.solver("osqp")
+    session = osqp.prepare()
+    out, t = [], 0.0
+    for _ in range(n):
+        t += dt
+        posed = form.pose(scene, state, t, dt)
+        if posed is None:
+            break
+        problem = getattr(posed, "problem", posed)
+        if isinstance(problem, MovingGridLinearStep):
+            out.append(problem)
+            sol = osqp.solve(problem, None, session)
+        else:
+            sol = enum.solve(problem)
+        state = form.read(scene, state, problem, sol, t)
+    return out
+
+
+@pytest.mark.parametrize("scene_name", SCENES)
+def test_the_posed_qp_is_the_qp_the_generic_constructor_checks(scene_name):
+    """P, q, A, l, u posed directly are those QP() accepts (symmetric, finite, l <= u), and
+    the OSQP pattern data are the CSC upper triangle of P and A."""
+    steps = _steps(scene_name)
+    assert steps
+    for p in steps:
+        ref = QP(p.P, p.q, p.A, p.l, p.u)  # the generic checks pass on the same data
+        np.testing.assert_array_equal(ref.P, p.P)
+        np.testing.assert_array_equal(ref.l, p.l)
+        np.testing.assert_array_equal(ref.u, p.u)
+        Pc, Ac = p.osqp_csc()
+        np.testing.assert_array_equal(Pc.toarray(), np.triu(p.P))
+        np.testing.assert_array_equal(Ac.toarray(), np.asarray(p.A))
+        np.testing.assert_array_equal(Pc.data, p.osqp_Px)
+        np.testing.assert_array_equal(Ac.data, p.osqp_Ax)
+
+
+@pytest.mark.parametrize("scene_name", ("trento-brittle-start", "parez-stop"))
+def test_closed_form_residuals_equal_the_core_generic_ones_at_random_points(scene_name):
+    """The closed-form KKT residuals agree with QP.residuals (the core's KKT layout) at random
+    primal-dual points, solutions or not, with and without the floor row."""
+    rng = np.random.default_rng(15)
+    steps = _steps(scene_name)
+    for p in steps:
+        for _ in range(20):
+            x = rng.normal(scale=10.0 ** rng.uniform(-3, 2), size=2)
+            y = rng.normal(scale=10.0 ** rng.uniform(-3, 2), size=3)
+            if rng.uniform() < 0.3:
+                x[rng.integers(2)] = 0.0
+            fast = p.residuals(x, y)
+            slow = QP.residuals(p, x, y)
+            for name in ("natural", "feasibility", "complementarity", "equations", "scaled"):
+                a, b = getattr(fast, name), getattr(slow, name)
+                assert a == pytest.approx(b, rel=1e-13, abs=1e-15), name
+    assert any(p.H is not None for p in steps) or scene_name != "parez-stop"  # the floor row
+
+
+def test_closed_form_residuals_of_a_bad_point_are_inf_like_the_generic_ones():
+    p = _steps("trento-brittle-start")[0]
+    bad = p.residuals([np.nan, 0.0], [0.0, 0.0, 0.0])
+    assert bad.scaled == np.inf and QP.residuals(p, [np.nan, 0.0], [0.0, 0.0, 0.0]).scaled == np.inf
+    huge = p.residuals([1e308, -1e308], [0.0, 0.0, 0.0])
+    assert huge.scaled == np.inf
+
+
+def test_the_lean_route_gives_the_generic_routes_answers():
+    """Every step's answer of the lean route equals the generic route's (scipy.sparse pattern
+    hashing, public OSQP API) to the verdict's tolerance; the lean workspace is set up once
+    and then only its vectors are updated."""
+    osqp = registry.solver("osqp")
+    lean, generic = osqp.prepare(), osqp.prepare()
+    hows = []
+    for p in _steps("trento-brittle-start", n=20):
+        a = osqp.solve(p, None, lean)
+        plain = QP(p.P, p.q, p.A, p.l, p.u)  # no osqp_pattern: the generic route
+        b = osqp.solve(plain, None, generic)
+        assert a.status.ok and b.status.ok
+        assert "lean route" in a.message and "lean" not in b.message
+        np.testing.assert_allclose(a.z, b.z, rtol=0, atol=1e-6 * max(1.0, np.abs(b.z).max()))
+        hows.append(a.info["workspace"])
+    assert hows[0] == "setup" and set(hows[1:]) <= {"update vectors", "update matrices"}
+    assert "update vectors" in hows[1:]
+    assert sum(isinstance(k, tuple) and k[0] == "osqp_lean" for k in lean.store) == 1
+
+
+def test_a_failed_solve_drops_the_lean_workspace():
+    osqp = registry.solver("osqp", max_iter=1, polish=False)
+    session = osqp.prepare()
+    p = _steps("trento-brittle-start")[3]
+    sol = osqp.solve(p, None, session)
+    assert not sol.status.ok
+    assert not any(isinstance(k, tuple) and k[0] == "osqp_lean" for k in session.store)
+
+
+def test_moving_grid_linear_osqp_agrees_with_the_exact_steps():
+    """A whole run through the lean route against enumeration on the same lagged QPs (the
+    exact mode enumeration: equal to OSQP's verdict tolerance, 1e-6, step after step) and
+    against moving_grid/enumeration (the exact fully implicit step: the lag error is first
+    order in dt, DESIGN.md 3A; 2.4 % here)."""
+    kw = dict(t_end=0.5, dt=0.01, cells=32, save_times=[], progress=False)
+    lin = lcp_basal.simulate("trento-brittle-start", "moving_grid_linear", "osqp", **kw)
+    exact_qp = lcp_basal.simulate("trento-brittle-start", "moving_grid_linear", "enumeration",
+                                  **kw)
+    ref = lcp_basal.simulate("trento-brittle-start", "moving_grid", "enumeration", **kw)
+    assert lin.success and np.all(lin.status == "solved")
+    np.testing.assert_allclose(lin.h, exact_qp.h, rtol=1e-5, atol=0)
+    assert list(lin.mode) == list(exact_qp.mode)
+    np.testing.assert_allclose(lin.h[-1], ref.h[-1], rtol=0.05)
+
+
+def test_the_session_silencer_hides_fd1_and_sys_stdout_and_restores_them(capfd):
+    q = _Quiet()
+    with q:
+        os.write(1, b"hidden from fd 1\n")
+        print("hidden from sys.stdout")
+    os.write(1, b"visible\n")
+    print("also visible")
+    out = capfd.readouterr().out
+    assert "hidden" not in out and "visible" in out and "also visible" in out
+    with q:  # reusable: the same silencer serves every solve of a session
+        os.write(1, b"hidden again\n")
+        print("hidden again")
+    assert "hidden" not in capfd.readouterr().out
+
+
+def test_osqp_prints_nothing_on_a_steady_flow(capfd):
+    """OSQP says "Polishing not needed" through sys.stdout on every step of a steady flow
+    (columbia): nothing reaches the caller's stdout."""
+    assert _steps("columbia-decelerating")
+    out = capfd.readouterr().out
+    assert "Polishing" not in out and out == ""
