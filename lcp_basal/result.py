@@ -342,7 +342,9 @@ def _plain(v):
     if isinstance(v, bytes):
         return v.decode("utf-8")
     if isinstance(v, np.ndarray):
-        return v.tolist()
+        # h5py reads a scalar attribute written by h5netcdf as a 1-element array: [0] would
+        # be a true value (Result.open of a failed run said success = True)
+        return v.item() if v.size == 1 else v.tolist()
     if isinstance(v, np.generic):
         return v.item()
     return v

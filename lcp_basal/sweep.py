@@ -844,13 +844,27 @@ def _run_serial(todo, finish, failed, stop):
 
 def _run_processes(todo, workers, finish, failed, stop):
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    ex = ProcessPoolExecutor(max_workers=min(workers, len(todo)) or 1,
-                             initializer=_ignore_sigint)
+    n = min(workers, len(todo)) or 1
+    ex = ProcessPoolExecutor(max_workers=n, initializer=_ignore_sigint)
+    # a window of 2 members per worker: the workers never wait for the next member, and a
+    # stop leaves few in flight (the executor marks whatever it has queued as running)
+    queue = list(reversed(todo))
+    window = 2 * n
     pending = {}
     try:
-        pending = {ex.submit(_member_task, t): t for t in todo}
         graceful = False
-        while pending:
+        while queue or pending:
+            while queue and len(pending) < window and stop.signal is None:
+                task = queue.pop()
+                pending[ex.submit(_member_task, task)] = task
+            if stop.signal is not None and not graceful:
+                graceful = True
+                queue.clear()
+                for f in list(pending):
+                    if f.cancel():   # not started: it will not run
+                        pending.pop(f)
+            if not pending:
+                break
             try:
                 done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 for f in done:
@@ -862,17 +876,12 @@ def _run_processes(todo, workers, finish, failed, stop):
                         finish(f.result())
                     else:
                         failed(task, exc)
-                if stop.signal is not None and not graceful:
-                    graceful = True
-                    for f in list(pending):
-                        if f.cancel():   # not started: it will not run
-                            pending.pop(f)
             except KeyboardInterrupt:
                 if graceful:
                     raise   # a second interrupt: stop now, the members in flight are lost
                 _interrupted(stop)
     except BaseException:
-        for p in list(getattr(ex, "_processes", {}).values()):
+        for p in list((getattr(ex, "_processes", None) or {}).values()):
             p.terminate()
         ex.shutdown(wait=False, cancel_futures=True)
         raise

@@ -90,3 +90,222 @@ def test_to_xarray_keeps_the_located_events_of_an_adaptive_run():
     assert [(e["before"], e["after"]) for e in events] == [("floor", "detrain"),
                                                            ("detrain", "rest")]
     assert events[0]["t"] == res.events[0].t
+
+
+# ---------------------------------------------------------------------------------------------
+# the sweep: members are separate simulate calls
+
+
+def _member_scene(name, values):
+    """The member's scene built independently of the sweep: the base TOML layout with the
+    values set by hand."""
+    doc = builtin_scene(name).to_dict()
+    for key, v in values.items():
+        table, field = key.split(".")
+        doc[table][field] = v
+    return scene_from_dict(doc)
+
+
+def test_grid_members_equal_separate_simulate_calls_bit_for_bit(tmp_path):
+    from lcp_basal.bench.cases import event_times
+    params = {"initial.theta_deg": [15.0, 17.0], "floor.H": [5.0, 9.6]}
+    ds = lcp_basal.sweep("parez-stop", params, workers=2, out=tmp_path / "sw", progress=False,
+                         **STOP)
+    assert ds.h_final.dims == ("initial.theta_deg", "floor.H")
+    assert ds["floor.H"].attrs["units"] == "m" and ds.t_d.attrs["units"] == "s"
+    assert (ds.status.values == "complete").all() and ds.success.values.all()
+    for th in params["initial.theta_deg"]:
+        for H in params["floor.H"]:
+            m = ds.sel({"initial.theta_deg": th, "floor.H": H})
+            ref = lcp_basal.simulate(_member_scene("parez-stop", {"initial.theta_deg": th,
+                                                                  "floor.H": H}), **STOP)
+            got = Result.open(tmp_path / "sw" / "members" / str(m.member_key.values))
+            for name in ("t", "h", "surface_velocity", "basal_shear_rate", "residual"):
+                np.testing.assert_array_equal(getattr(got, name), getattr(ref, name))
+            assert list(got.mode) == list(ref.mode)
+            assert float(m.h_final) == ref.h[-1]
+            assert float(m.max_surface_velocity) == ref.surface_velocity.max()
+            ev = event_times(ref)
+            assert float(m.t_d) == ev["t_d"] and float(m.t_a) == ev["t_a"]
+            assert float(m.t_floor) == 0.0  # starts floor-bound
+    # t_d against the series solution (DESIGN 2: exact before t_d); first order in dt = 0.1 s
+    scene = _member_scene("parez-stop", {"initial.theta_deg": 17.0, "floor.H": 9.6})
+    t_d = float(ds.t_d.sel({"initial.theta_deg": 17.0, "floor.H": 9.6}))
+    assert t_d == pytest.approx(stopping_of(scene).t_d, rel=0.03)
+    # the dataset on disk is the one returned
+    with xr.open_dataset(tmp_path / "sw" / "sweep.nc", engine="h5netcdf") as disk:
+        np.testing.assert_array_equal(disk.h_final.values, ds.h_final.values)
+        assert disk["initial.theta_deg"].attrs["units"] == "degree"
+        assert list(disk.status.values.ravel()) == ["complete"] * 4
+
+
+def test_zip_sweep_and_the_time_to_the_floor_against_the_similarity_solution():
+    params = {"floor.H": [4.0, 9.6], "run.t_end": [15.0, 40.0]}
+    # adaptive steps: the located switch into floor; fixed steps: extrapolated in the step
+    ds = lcp_basal.sweep("parez-brittle-start", params, mode="zip", engine="serial", rtol=1e-4,
+                         cells=30, progress=False)
+    fixed = lcp_basal.sweep("parez-brittle-start", params, mode="zip", engine="serial",
+                            dt=0.05, cells=30, progress=False)
+    assert ds.h_final.dims == ("member",)
+    assert list(ds["floor.H"].values) == [4.0, 9.6] and ds["run.t_end"].attrs["units"] == "s"
+    for k, H in enumerate(params["floor.H"]):
+        scene = _member_scene("parez-brittle-start", {"floor.H": H})
+        exact = similarity_of(scene).time_to_reach(H)   # (5.18) solved for h = H
+        assert float(ds.t_floor[k]) == pytest.approx(exact, rel=1e-3)
+        assert float(fixed.t_floor[k]) == pytest.approx(exact, rel=1e-2)
+        assert float(ds.h_final[k]) == H and str(ds.final_mode.values[k]) == "floor"
+    # h ~ t^(2/3) before the floor: t_floor scales as H^(3/2)
+    ratio = float(ds.t_floor[1] / ds.t_floor[0])
+    assert ratio == pytest.approx((9.6 / 4.0) ** 1.5, rel=0.01)
+
+
+# ---------------------------------------------------------------------------------------------
+# refusals before any member runs; members that cannot run or fail
+
+
+@pytest.mark.parametrize("params, kw, exc, match", [
+    ({"bed.tan_phi_x": [1.0]}, {}, SettingError, r"unknown sweep parameter 'bed.tan_phi_x'"),
+    ({"flor.H": [1.0]}, {}, SettingError, r"unknown sweep parameter 'flor.H'"),
+    ({"protocol.theta_deg": [30.0, 95.0]}, {}, SceneError,
+     r"'protocol.theta_deg' = 95.0 is refused by the scene: .*outside \[0, 90\)"),
+    ({"grains.chi": [1.0, -1.0]}, {}, SceneError, r"'grains.chi' = -1.0 .*must be > 0"),
+    ({"grains.chi": ["big"]}, {}, SceneError, r"'grains.chi' = 'big' .*a number is required"),
+    ({"floor.H": [1e80]}, {}, SceneError, r"no member of the sweep is well-posed.*floor.H"),
+    ({"floor.H": [5.0, 9.6], "grains.chi": [1.5]}, {"mode": "zip"}, SettingError,
+     r"as many values; got \{'floor.H': 2, 'grains.chi': 1\}"),
+    ({"floor.H": [5.0, 5.0]}, {}, SettingError, r"'floor.H' has the value 5.0 twice"),
+    ({"floor.H": [5.0]}, {"formulation": "moving_grd"}, LcpBasalError,
+     r"unknown formulation 'moving_grd'"),
+    ({"floor.H": [5.0]}, {"dtt": 0.1}, SettingError, r"unknown setting\(s\) \['dtt'\]"),
+    ({"floor.H": [5.0]}, {"workers": 0}, SettingError, r"workers = 0 must be a positive"),
+    ({"floor.H": [5.0]}, {"dt": 20.0}, SceneError, r"no member .*dt = 20 s .*longer than"),
+])
+def test_refusals_name_the_key_in_one_line_before_any_member_runs(tmp_path, params, kw, exc,
+                                                                    match):
+    out = tmp_path / "sw"
+    with pytest.raises(exc, match=match) as info:
+        lcp_basal.sweep("parez-stop", params, out=out, progress=False, **{**STOP, **kw})
+    assert "\n" not in str(info.value)
+    assert not out.exists()
+
+
+def test_an_ill_posed_member_is_recorded_and_the_sweep_goes_on():
+    ds = lcp_basal.sweep("trento-brittle-start", {"bed.tan_phi_e": [0.5, 0.7]},
+                         engine="serial", t_end=0.5, dt=0.05, cells=20, progress=False)
+    assert list(ds.status.values) == ["ill-posed", "complete"]
+    assert "tan_phi_e = 0.5 < grains.tan_phi_c = 0.55" in str(ds.message.values[0])
+    assert math.isnan(float(ds.h_final[0])) and not bool(ds.success[0])
+    assert float(ds.h_final[1]) > 0.0 and bool(ds.success[1])
+
+
+def test_a_failed_member_keeps_its_partial_result_and_is_not_run_again(tmp_path):
+    out = tmp_path / "sw"
+    kw = dict(engine="serial", t_end=0.5, dt=0.05, cells=20, progress=False, out=out,
+              solver_options={"tol": 1e-300})   # no step can pass the verdict
+    ds = lcp_basal.sweep("trento-brittle-start", {"bed.tan_phi_e": [0.6, 0.7]}, **kw)
+    assert list(ds.status.values) == ["failed", "failed"] and not ds.success.values.any()
+    assert "verdict" in str(ds.message.values[0])
+    partial = Result.open(out / "members" / str(ds.member_key.values[0]))
+    assert not partial.success and partial.outcome.startswith("failed")
+    lines = (out / "journal.log").read_text().splitlines()
+    again = lcp_basal.sweep("trento-brittle-start", {"bed.tan_phi_e": [0.6, 0.7]}, **kw)
+    assert (out / "journal.log").read_text().splitlines() == lines
+    xr.testing.assert_identical(again, ds)
+
+
+# ---------------------------------------------------------------------------------------------
+# resumable and incremental
+
+
+def test_a_rerun_skips_finished_members_and_an_extended_grid_computes_only_the_new(tmp_path):
+    out = tmp_path / "sw"
+    kw = dict(engine="serial", progress=False, out=out, **STOP)
+    ds = lcp_basal.sweep("parez-stop", {"floor.H": [5.0, 9.6]}, **kw)
+    stamps = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns)
+              for p in (out / "members").glob("*/result.nc") for p in [p.parent]}
+    assert len(stamps) == 2
+    again = lcp_basal.sweep("parez-stop", {"floor.H": [5.0, 9.6]}, **kw)
+    xr.testing.assert_identical(again, ds)
+    assert len((out / "journal.log").read_text().splitlines()) == 2
+    # another sweep into the same directory is refused unless asked for
+    with pytest.raises(OutputError, match=r"holds another sweep .*pass --force"):
+        lcp_basal.sweep("parez-stop", {"floor.H": [5.0, 7.0, 9.6]}, **kw)
+    more = lcp_basal.sweep("parez-stop", {"floor.H": [5.0, 7.0, 9.6]}, force=True, **kw)
+    journal = [line.split()[1] for line in (out / "journal.log").read_text().splitlines()]
+    assert len(journal) == len(set(journal)) == 3
+    assert list(more.member_key.values[[0, 2]]) == list(ds.member_key.values)
+    for name, stamp in stamps.items():  # the finished members were not written again
+        p = out / "members" / name
+        assert (p.stat().st_ino, p.stat().st_mtime_ns) == stamp
+    np.testing.assert_array_equal(more.h_final.values[[0, 2]], ds.h_final.values)
+
+
+def _cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "lcp_basal.cli", *args], capture_output=True,
+                          text=True, **kw)
+
+
+#: four members of about 0.4 s each on one worker: long enough to interrupt after the
+#: first (at most two more are in flight then)
+SIGINT_SWEEP = ("sweep", "parez-stop", "--param", "initial.theta_deg=15:17.5:4", "--t-end",
+                "8", "--dt", "0.001", "--cells", "40", "--workers", "1", "--no-progress")
+
+
+def test_a_sweep_interrupted_by_sigint_and_rerun_computes_every_member_once(tmp_path):
+    out = tmp_path / "sw"
+    journal = out / "journal.log"
+    proc = subprocess.Popen([sys.executable, "-m", "lcp_basal.cli", *SIGINT_SWEEP, "--out",
+                             str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 120
+    while not (journal.is_file() and journal.read_text().strip()):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no member finished"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGINT, err
+    assert "interrupted by SIGINT after" in err and "rerun the same sweep" in err
+    first = journal.read_text().splitlines()
+    assert 1 <= len(first) < 4, first
+    assert not (out / "sweep.nc").exists()
+    assert not list((out / "members").glob(".tmp-*"))   # nothing half-written
+    done = _cli(*SIGINT_SWEEP, "--out", str(out), "--plot")
+    assert done.returncode == 0, done.stderr
+    assert f"{4 - len(first)} computed now" in done.stdout
+    keys = [line.split()[1] for line in journal.read_text().splitlines()]
+    assert len(keys) == len(set(keys)) == 4       # every member computed exactly once
+    with xr.open_dataset(out / "sweep.nc", engine="h5netcdf") as ds:
+        assert ds.sizes["initial.theta_deg"] == 4
+        assert (ds.status.values == "complete").all()
+        assert sorted(ds.member_key.values) == sorted(keys)
+    assert (out / "regime_map.png").stat().st_size > 10_000
+
+
+# ---------------------------------------------------------------------------------------------
+# the regime map
+
+
+def test_regime_map_draws_the_loci_of_the_closed_forms(tmp_path):
+    from lcp_basal.regime_map import loci_of, plot_regime_map
+    ds = lcp_basal.sweep("trento-brittle-start",
+                         {"protocol.theta_deg": [38.0, 41.4], "bed.tan_phi_e": [0.6, 0.7]},
+                         engine="serial", t_end=1.0, dt=0.05, cells=20, progress=False)
+    doc = json.loads(ds.attrs["scene_json"])
+    h_e, h_c = loci_of(doc, {"protocol.theta_deg": 41.4, "bed.tan_phi_e": 0.6})
+    tt = math.tan(math.radians(41.4))
+    assert h_e == pytest.approx((tt - 0.6) * 0.05 / 0.30, rel=1e-12)   # W = 50 mm, mu_w = 0.3
+    assert h_c == pytest.approx((tt - 0.55) * 0.05 / 0.30, rel=1e-12)
+    assert math.isnan(loci_of(doc, {"protocol.theta_deg": 30.0, "bed.tan_phi_e": 0.7})[0])
+    png = plot_regime_map(ds, tmp_path / "map.png")
+    assert png.stat().st_size > 20_000
+    with pytest.raises(SettingError, match="needs a grid sweep"):
+        plot_regime_map(ds.stack(member=ds.status.dims).reset_index("member"), tmp_path / "x")
+
+
+def test_result_open_of_a_failed_run_is_not_a_success(tmp_path):
+    res = lcp_basal.simulate("trento-brittle-start", t_end=0.5, dt=0.05, cells=20,
+                             solver_options={"tol": 1e-300}, throw=False, out=tmp_path / "o")
+    assert not res.success
+    back = Result.open(res.path)
+    assert back.success is False and back.outcome.startswith("failed")
