@@ -323,12 +323,19 @@ class MovingGridLinearStep(QP):
         """The secant estimate ``h*`` [m] of the fully implicit step's thickness, from the
         lagged answer ``h != h^n`` [m] (module docstring, "Where the lag holds").
 
-        One tridiagonal solve: the fully implicit basal shear rate at ``h``. At ``h^n`` the
+        One tridiagonal solve (the forward sweep only, on moving_grid's compiled kernels):
+        the fully implicit basal shear rate at ``h``. At ``h^n`` the
         lagged and the fully implicit steps coincide (``a = 0``, ``c(h^n)``), so the implicit
         condition is known there without a solve.
         """
         nl = self.step
-        gamma_h = nl.basal_shear_rate(nl.solve_momentum(h), h)
+        if nl.kernels is not None:
+            # the compiled forward sweep gives v_{N-1}, all gamma_b needs (moving_grid's
+            # kernels; the numpy reference below otherwise, tests/test_osqp_lean.py)
+            k, P, K, vn, S = nl.bind()
+            gamma_h = k.shear(P, K, vn, k.forward(P, K, vn, S, h), h)
+        else:
+            gamma_h = nl.basal_shear_rate(nl.solve_momentum(h), h)
         if h > self.h_n:  # entrainment: the implicit step stops where gamma_b = gamma_max
             r_n = self.gmax - self.g0
             r_h = nl.gamma_max(h) - gamma_h
@@ -429,14 +436,19 @@ class MovingGridLinear(MovingGrid):
         e = max(h - problem.h_n, 0.0) / problem.dt
         d = max(problem.h_n - h, 0.0) / problem.dt
         gb = problem.g0 + (h - problem.h_n) / problem.dt * problem.g1 if h > 0 else 0.0
-        record = replace(record, h_ref=max(record.h_ref, problem.h_n, h))
+        h_ref = max(record.h_ref, problem.h_n, h)
+        if h_ref != record.h_ref:
+            record = LagRecord(h_ref, record.warned, record.violations)
         if not problem.convex:  # pose has reported it
             record = replace(record, warned=record.warned or self.on_invalid == "warn",
                              violations=record.violations + 1)
         elif self._checks(record) and h > 0.0 and h != problem.h_n:
             record = self._check_lag(problem, h, record, state, t_new)
         new = self._make_state(t_new, h, v, e, d, mode, gb)
-        return replace(new, data=record)
+        # the State was made here and nothing else holds it: its data is set in place, as
+        # replace() would set it in a copy (2 of the 10 floors this read cost)
+        object.__setattr__(new, "data", record)
+        return new
 
     # -- the validity check -----------------------------------------------------------------
     def _checks(self, record: LagRecord) -> bool:

@@ -157,3 +157,26 @@ def test_osqp_prints_nothing_on_a_steady_flow(capfd):
     assert _steps("columbia-decelerating")
     out = capfd.readouterr().out
     assert "Polishing" not in out and out == ""
+
+
+def test_the_lag_check_on_the_compiled_sweep_equals_the_numpy_reference():
+    """implicit_thickness takes gamma_b(h) from moving_grid's compiled forward sweep when the
+    step carries the kernels, else from the numpy momentum solve: the same estimate to
+    round-off (the sweep does not pivot)."""
+    from lcp_basal_formulations.moving_grid import MovingGridStep
+    steps = _steps("trento-brittle-start") + _steps("columbia-decelerating")
+    compiled = [p for p in steps if p.step.kernels is not None]
+    if not compiled:
+        pytest.skip("numba is not installed: only the numpy reference runs")
+    for p in compiled:
+        for factor in (0.9, 1.05, 1.2):
+            h = p.h_n * factor
+            fast = p.implicit_thickness(h)
+            kernels = p.step.kernels
+            p.step.kernels = None
+            try:
+                slow = p.implicit_thickness(h)
+            finally:
+                p.step.kernels = kernels
+            assert fast == pytest.approx(slow, rel=1e-9, abs=1e-15)
+    assert isinstance(compiled[0].step, MovingGridStep)
