@@ -53,10 +53,9 @@ def judge(problem, sol, tol: float, solver_name: str = "solver"):
     """The :class:`~lcp_basal.solvers.base.Solution` ``sol`` with the core's residuals, status
     and ``tol`` (see the module docstring)."""
     claimed = sol.status
-    z = np.asarray(sol.z, dtype=float).reshape(-1)
     inf = float("inf")
     try:
-        res = residuals_of(problem, z, sol.info)
+        res = residuals_of(problem, sol.z, sol.info)
     except Exception as exc:  # noqa: BLE001 - a mis-sized or unevaluable answer is rejected
         res = Residuals(inf, inf, inf, inf, inf)
         bad = f"{type(exc).__name__}: {exc}"

@@ -92,3 +92,12 @@ def test_the_problems_use_it_and_subclasses_with_other_scales_do_not():
     a = Absolute(M, q, lb, ub)
     Fz = a.M @ z + a.q
     assert a.residuals(z).scaled == box_residuals(z, Fz, a.lb, a.ub, 1.0, 1.0).scaled
+
+
+def test_the_kernel_compiles_where_numba_is_installed():
+    # a compile failure falls back to numpy silently but for a warning: catch it here
+    pytest.importorskip("numba", reason="numba not installed: the numpy path is the verdict's")
+    fn, name = KERNEL.get("numba")
+    assert name == "numba"
+    assert fn(np.eye(1), np.array([-1.0]), np.array([1.0]), np.zeros(0), np.zeros(0)) == (
+        0.0, 0.0, 0.0, 0.0, 0.0)

@@ -26,16 +26,17 @@ from .residuals import Residuals, box_residuals, linear_scales
 __all__ = ["linear_residuals", "KERNEL"]
 
 
-def _kernel(M, q, z, lb, ub, out):
-    """``out[:] = natural, feasibility, complementarity, equations, scaled`` (see the module
-    docstring); ``M`` (n, n) of any layout, the vectors contiguous."""
+def _kernel(M, q, z, lb, ub):
+    """``(natural, feasibility, complementarity, equations, scaled)`` (see the module
+    docstring); ``M`` (n, n) of any layout, the vectors contiguous. Empty ``lb`` and ``ub`` mean
+    an LCP (``0 <= z``, no upper bound), so that an LCP is judged without building its bound
+    vectors."""
     n = q.shape[0]
     inf = math.inf
+    lcp = lb.shape[0] == 0
     for j in range(n):
         if not math.isfinite(z[j]):
-            for k in range(5):
-                out[k] = inf
-            return
+            return inf, inf, inf, inf, inf
     nat = 0.0
     feas = 0.0
     comp = 0.0
@@ -50,10 +51,10 @@ def _kernel(M, q, z, lb, ub, out):
             size += abs(m) * abs(z[j])
         F += q[i]
         if not math.isfinite(F):
-            for k in range(5):
-                out[k] = inf
-            return
-        zi, lo, hi = z[i], lb[i], ub[i]
+            return inf, inf, inf, inf, inf
+        zi = z[i]
+        lo = 0.0 if lcp else lb[i]
+        hi = inf if lcp else ub[i]
         s = max(1.0, abs(q[i]), size)
         r = abs(zi - min(max(zi - F, lo), hi))
         if r > nat:
@@ -78,34 +79,35 @@ def _kernel(M, q, z, lb, ub, out):
         r = abs(zt - min(max(zt - F / s, lo / s), hi / s))
         if r > scaled:
             scaled = r
-    out[0] = nat
-    out[1] = feas
-    out[2] = comp
-    out[3] = eqs
-    out[4] = scaled if math.isfinite(scaled) else inf
+    return nat, feas, comp, eqs, (scaled if math.isfinite(scaled) else inf)
 
 
 def _warmup(fn):
-    out = np.empty(5)
-    fn(np.eye(2), np.array([-1.0, 1.0]), np.array([1.0, 0.0]), np.zeros(2),
-       np.full(2, np.inf), out)
+    fn(np.eye(2), np.array([-1.0, 1.0]), np.array([1.0, 0.0]), np.zeros(2), np.full(2, np.inf))
+    fn(np.eye(2), np.array([-1.0, 1.0]), np.array([1.0, 0.0]), _NONE, _NONE)
 
+
+#: The empty bound vector that stands for an LCP's bounds ``[0, inf)`` (it has no entries to
+#: change; not flagged read-only, which numba would type as another array type).
+_NONE = np.zeros(0)
 
 #: The compiled residual (a code cache: it holds no problem; see :mod:`lcp_basal._compiled`).
 KERNEL = _compiled.Kernel(
     "the linear residual kernel", _kernel,
-    "void(float64[:, :], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1])",
-    _warmup, options=_compiled.JIT_NO_ALLOC, owner="the verdict")
+    "UniTuple(float64, 5)(float64[:, :], float64[::1], float64[::1], float64[::1], "
+    "float64[::1])", _warmup, options=_compiled.JIT_NO_ALLOC, owner="the verdict")
 
 
-def linear_residuals(M, q, z, lb, ub, kernel: str = "auto"):
+def linear_residuals(M, q, z, lb=None, ub=None, kernel: str = "auto"):
     """The verdict's :class:`~lcp_basal.problems.residuals.Residuals` of ``z`` for the dense
     linear box MCP ``lb <= z <= ub ⊥ M z + q`` (see the module docstring).
 
     Parameters
     ----------
     M : (n, n) ndarray of float
-    q, z, lb, ub : (n,) ndarray of float
+    q, z : (n,) ndarray of float
+    lb, ub : (n,) ndarray of float, or None
+        The bounds; both None: an LCP (``lb = 0``, ``ub = inf``).
     kernel : {"auto", "numba", "python"}
         ``"numba"``: the compiled loop; ``"python"``: numpy's whole-array form of the same
         definition (:func:`~lcp_basal.problems.residuals.box_residuals`; the loop itself is
@@ -114,13 +116,14 @@ def linear_residuals(M, q, z, lb, ub, kernel: str = "auto"):
     """
     fn, name = KERNEL.get(kernel)
     if name == "python":
+        if lb is None:
+            lb, ub = np.zeros(q.size), np.full(q.size, np.inf)
         # without numba the loop would be slow (n^2 interpreted steps): numpy's whole-array
         # form of the same definition
         with np.errstate(over="ignore", invalid="ignore"):   # an overflow is judged inf
             Fz = M @ z + q
             sc = linear_scales(M, q, z)
         return box_residuals(z, Fz, lb, ub, sc, sc)
-    out = np.empty(5)
-    fn(M, np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(z, dtype=float),
-       np.ascontiguousarray(lb, dtype=float), np.ascontiguousarray(ub, dtype=float), out)
-    return Residuals(float(out[0]), float(out[1]), float(out[2]), float(out[3]), float(out[4]))
+    c = np.ascontiguousarray
+    lb, ub = (_NONE, _NONE) if lb is None else (c(lb, dtype=float), c(ub, dtype=float))
+    return Residuals(*fn(M, c(q, dtype=float), c(z, dtype=float), lb, ub))

@@ -136,7 +136,12 @@ class LCP:
         return self._mcp
 
     def residuals(self, z) -> Residuals:
-        """Residuals of ``z`` from the problem data, through the MCP view."""
+        """Residuals of ``z`` from the problem data: those of the MCP view (a dense ``M``
+        straight from the data, without building the view's bound vectors)."""
+        if type(self.M) is np.ndarray:
+            z = np.asarray(z, dtype=float).reshape(-1)
+            if z.size == self.n:
+                return linear_residuals(self.M, self.q, z)
         return self.as_mcp().residuals(z)
 
     def as_qp(self) -> "QP":
