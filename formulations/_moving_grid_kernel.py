@@ -209,9 +209,15 @@ def secant(P, K, vn, S, entrain, hn, r_hn, guess, lo, hi, rtol, max_secant, roun
         if f1 * r_hn < 0.0 and (math.isnan(far) or abs(x1 - hn) < abs(far - hn)):
             far = x1
         if abs(x1 - x0) <= roundoff * abs(x1) and abs(f1) > 0.5 * best_f:
-            if math.isnan(far) or abs(far - hn) < abs(best_x - hn):
+            # round-off stagnation (enumeration._stagnated)
+            if math.isnan(far):
                 return 0, 0.0, evals
-            return (1 if best_x == x1 else 2), best_x, evals
+            xb = best_x
+            if abs(far - hn) < abs(xb - hn):
+                if abs(far - xb) > 4.0 * roundoff * abs(xb):
+                    return 0, 0.0, evals
+                xb = far
+            return (1 if xb == x1 else 2), xb, evals
         if abs(f1) < best_f:
             best_f, best_x = abs(f1), x1
     return 0, 0.0, evals

@@ -67,6 +67,20 @@ __all__ = ["Enumeration"]
 #: has reached the round-off of ``r`` (see :meth:`Enumeration._secant`).
 _ROUNDOFF = 1e-10
 
+def _stagnated(hn: float, xb: float, far):
+    """The answer of a secant search that stagnated in round-off (see
+    :meth:`Enumeration._secant`): the best point ``xb`` when the nearest evaluated point past
+    the sign change from ``r(h_n)``, ``far``, does not lie between it and ``h_n``; else ``far``
+    if it lies within the round-off band of ``xb`` (``4 _ROUNDOFF |xb|``); else ``None``."""
+    if far is None:
+        return None
+    if abs(far - hn) >= abs(xb - hn):
+        return xb
+    if abs(far - xb) <= 4.0 * _ROUNDOFF * abs(xb):
+        return far
+    return None
+
+
 #: The modes of the compiled thickness kernel, by its code (0: undecided).
 _MODES = (None, "bypass", "floor", "entrain", "detrain")
 
@@ -312,11 +326,11 @@ class Enumeration(Solver):
             if abs(x1 - x0) <= _ROUNDOFF * abs(x1) and abs(f1) > 0.5 * best[0]:
                 # stagnation within round-off of a root: on fine grids (N ~ 1e5) r(h) is noise
                 # at the 1e-12 level, and no search resolves it better; keep the best point if
-                # a sign change brackets it on the side of the mode
-                xb = best[1]
-                if far is None or abs(far - hn) < abs(xb - hn):
-                    return None
-                return xb
+                # a sign change brackets it on the side of the mode, else the nearest point
+                # past the sign change when it lies within the same round-off band (a noisy
+                # r need not change sign where |r| is smallest; the bracketing search would
+                # spend ~15 more evaluations to land in the same band)
+                return _stagnated(hn, best[1], far)
             if abs(f1) < best[0]:
                 best = (abs(f1), x1)
         return None
