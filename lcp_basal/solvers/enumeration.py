@@ -156,21 +156,23 @@ class Enumeration(Solver):
         return self._solve_thickness(p, warm_start, session)
 
     def _solve_thickness(self, p: ThicknessStep, warm_start, session=None) -> Solution:
+        spent = 0
         if getattr(p, "compiled", False):
             sol = self._solve_compiled(p, warm_start, session)
-            if sol is not None:
+            if not isinstance(sol, int):
                 return sol
-        return self._solve_python(p, warm_start)
+            spent = sol  # evaluations of the compiled attempt, counted in the answer's
+        return self._solve_python(p, warm_start, spent)
 
     def _solve_compiled(self, p, warm_start, session):
         """The bypass test and the secant search of :meth:`_solve_python` in one compiled
         call (the moving grid's ``thickness`` kernel, the same rules), on the buffers of the
         run (``session.store``), for a step that carries compiled reduced maps
-        (``p.compiled``). ``None`` where the Python search must decide (a start from rest, a
-        secant search that gives no answer, ``predict=False``): it then runs from the
-        beginning, on the step's numpy maps."""
+        (``p.compiled``). Where the Python search must decide (a start from rest, a secant
+        search that gives no answer, ``predict=False``) it returns the number of evaluations
+        it spent, and the Python search runs from the beginning, on the step's numpy maps."""
         if not (p.h_n > 0.0 and self.predict):
-            return None
+            return 0
         t0 = time.perf_counter()
         k, P, K, vn, S = p.bind(None if session is None else session.store)
         guess = p.h_guess
@@ -178,14 +180,14 @@ class Enumeration(Solver):
         mode, h, evals = k.thickness(P, K, vn, S, math.nan if guess is None else guess,
                                      self.rtol, self.max_secant, _ROUNDOFF, self.mode_tol, z)
         if mode == 0:
-            return None
+            return int(evals)
         mode = _MODES[mode]
         return Solution(z=z, status=Status.SOLVED, message=mode, iterations=evals,
                         solve_time=time.perf_counter() - t0, info={"mode": mode, "h": h})
 
-    def _solve_python(self, p: ThicknessStep, warm_start) -> Solution:
+    def _solve_python(self, p: ThicknessStep, warm_start, spent: int = 0) -> Solution:
         t0 = time.perf_counter()
-        evals = [0]
+        evals = [spent]
         cache: dict[float, tuple[float, np.ndarray]] = {}
 
         def g(h: float) -> float:
