@@ -897,8 +897,11 @@ def _dask_client(scheduler, workers, connect_timeout):
                                 "\"lcp_basal[dask]\" (or dask[distributed])") from None
     if scheduler is None:
         import logging
+        # no dashboard; the scheduler's HTTP routes on a free port (the default 8787 may be
+        # another cluster's)
         cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
                                            processes=True, dashboard_address=None,
+                                           scheduler_kwargs={"dashboard_address": ":0"},
                                            silence_logs=logging.ERROR)
         return distributed.Client(cluster), cluster
     try:
