@@ -243,6 +243,17 @@ class CasadiNewton(Solver):
         (diagnostics only).
     linear_solver : {"auto", "dense", "sparse"}
         ``"auto"``: sparse (``spsolve``) when the Jacobian is a sparse matrix, else dense.
+    one_call : {"off", "auto", "jit", "vm"}
+        A :class:`~lcp_basal.problems.ParametricMCP` solved by one CasADi Function call per
+        step (:mod:`lcp_basal.solvers._casadi_onecall`: ``one_call_iterations`` Newton
+        iterations with an Armijo search over ``one_call_steps`` step lengths, the bordered
+        tridiagonal elimination in SX), compiled to C and cached on disk (``"jit"``; ``"auto"``:
+        when a C compiler is found, else CasADi's virtual machine, ``"vm"``). Its answer is
+        kept when the problem's verdict residual meets ``tol``; otherwise this solver's Python
+        iteration runs as with ``"off"`` (the default: compiling takes 5-10 s per grid size and
+        structure the first time).
+    one_call_iterations, one_call_steps : int
+        ``K`` and ``L`` of the one-call Function.
     """
 
     name = "casadi_newton"
@@ -258,11 +269,15 @@ class CasadiNewton(Solver):
     watchdog: int = 5
     jacobian: str = "auto"
     linear_solver: str = "auto"
+    one_call: str = "off"
+    one_call_iterations: int = 6
+    one_call_steps: int = 3
 
     def __post_init__(self):
         super().__post_init__()
         choices = {"merit": ("fb", "min"), "jacobian": ("auto", "casadi", "given", "fd"),
-                   "linear_solver": ("auto", "dense", "sparse")}
+                   "linear_solver": ("auto", "dense", "sparse"),
+                   "one_call": ("off", "auto", "jit", "vm")}
         for k, allowed in choices.items():
             if getattr(self, k) not in allowed:
                 raise SettingError(f"CasadiNewton.{k} = {getattr(self, k)!r}; choose one of "
@@ -273,7 +288,7 @@ class CasadiNewton(Solver):
                 and self.watchdog >= 0):
             raise SettingError(f"CasadiNewton.watchdog = {self.watchdog!r} must be an integer "
                                ">= 0 (0: every step backtracks)")
-        for k in ("max_iter", "max_backtracks"):
+        for k in ("max_iter", "max_backtracks", "one_call_iterations", "one_call_steps"):
             if not (isinstance(getattr(self, k), int) and getattr(self, k) > 0):
                 raise SettingError(f"CasadiNewton.{k} = {getattr(self, k)!r} must be a positive "
                                  "integer")
@@ -332,6 +347,11 @@ class CasadiNewton(Solver):
             _check_trace(mcp, F, z)
             unchecked["checked"] = True
         t1 = time.perf_counter()
+        if (self.one_call != "off" and mcp is problem and isinstance(mcp, ParametricMCP)
+                and self.merit == "fb" and self.jacobian in ("auto", "casadi")):
+            sol = self._one_call(mcp, z, session, t0, t1)
+            if sol is not None:
+                return sol
         counts = {"newton": 0, "levenberg_marquardt": 0, "gradient": 0, "evaluations": 0,
                   "full_steps": 0}
 
@@ -445,6 +465,37 @@ class CasadiNewton(Solver):
                     **counts)
         return Solution(z=zz, status=status, message=message, iterations=it,
                         setup_time=t1 - t0, solve_time=time.perf_counter() - t1, info=info)
+
+    def _one_call(self, mcp, z0, session, t0, t1):
+        """The one-call path (``one_call`` setting): the Solution when its answer meets
+        ``tol`` on the problem's verdict residual, else None (the Python iteration follows)."""
+        from . import _casadi_onecall as onecall
+        K, L = self.one_call_iterations, self.one_call_steps
+        key = onecall.key_of(mcp, K, L) + (self.sigma, self.one_call)
+        built = session.store.get(key)
+        if built is None:
+            mode = {"auto": "auto", "jit": "yes", "vm": "no"}[self.one_call]
+            built = onecall.build(mcp, iterations=K, steps=L, sigma=self.sigma, compile=mode)
+            session.store[key] = built
+            t1 = time.perf_counter()
+        try:
+            z, psi = built(z0, mcp.p, mcp.lb, mcp.ub)
+        except Exception:  # noqa: BLE001 - a failed call falls back to the Python iteration
+            return None
+        if not np.all(np.isfinite(z)):
+            return None
+        nat = mcp.verdict_residuals(z, np.asarray(mcp.F(z), dtype=float)).scaled
+        if not nat <= self.tol:
+            return None
+        info = {"merit": "fb", "jacobian": "casadi AD (one call)", "merit_value": psi,
+                "restarts": 0, "one_call": True, "one_call_compiled": built.compiled,
+                "one_call_compile_time": built.compile_time,
+                "one_call_generate_time": built.generate_time,
+                "one_call_cached": built.cached}
+        return Solution(z=z, status=Status.SOLVED,
+                        message=f"one call of {K} Newton iterations, scaled residual "
+                                f"{nat:.3g} <= tol", iterations=K, setup_time=t1 - t0,
+                        solve_time=time.perf_counter() - t1, info=info)
 
     def _direction(self, kind, J, Phi, g, psi):
         import scipy.sparse as sp

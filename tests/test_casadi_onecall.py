@@ -1,0 +1,95 @@
+"""casadi_newton's one-call path (issue 15): the whole Newton iteration in one CasADi Function,
+compiled when a C compiler is found, against the Python iteration and against the exact step of
+moving_grid/enumeration, at states of real runs (brittle and fragile beds, walls, floor, the
+start from rest)."""
+
+import numpy as np
+import pytest
+
+import lcp_basal
+from lcp_basal import registry
+from lcp_basal.errors import SettingError
+from lcp_basal.solvers import _casadi_onecall as onecall
+from lcp_basal_formulations.moving_grid import MovingGrid
+
+N = 16  # small grids compile in about a second
+
+
+@pytest.fixture(autouse=True)
+def _private_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("LCP_BASAL_CACHE", str(tmp_path))
+
+
+def _states(scene_name, steps=8, dt=0.01):
+    """``(scene, state, t)`` after 0..steps-1 exact steps."""
+    scene = lcp_basal.builtin_scene(scene_name)
+    form = MovingGrid(cells=N)
+    enum = registry.solver("enumeration")
+    state, t, out = form.initial_state(scene), 0.0, []
+    for _ in range(steps):
+        out.append((scene, state, t))
+        posed = form.pose(scene, state, t + dt, dt)
+        if posed is None:
+            break
+        state = form.read(scene, state, posed, enum.solve(posed), t + dt)
+        t += dt
+    return form, out
+
+
+@pytest.mark.parametrize("scene_name", ["trento-brittle-start", "columbia-decelerating",
+                                        "parez-stop"])
+@pytest.mark.parametrize("mode", ["auto", "vm"])
+def test_one_call_equals_the_python_iteration_and_the_exact_step(scene_name, mode):
+    form, states = _states(scene_name)
+    one = registry.solver("casadi_newton", one_call=mode)
+    py = registry.solver("casadi_newton")
+    enum = registry.solver("enumeration")
+    s1, s2 = one.prepare(), py.prepare()
+    used = 0
+    for scene, state, t in states:
+        posed = form.pose(scene, state, t + 0.01, 0.01)
+        if posed is None:
+            continue
+        a, b, c = one.solve(posed, None, s1), py.solve(posed, None, s2), enum.solve(posed)
+        assert a.status.ok and b.status.ok and c.status.ok
+        used += bool(a.info.get("one_call"))
+        ha, hb, hc = (posed.unpack(x.z)[1] for x in (a, b, c))
+        scale = max(posed.h_n, hc, posed.h_scale)
+        # each answer meets the verdict's tol = 1e-9 (the thickness change is judged relative
+        # to the layer): they agree to a few tol
+        assert abs(ha - hc) <= 1e-8 * scale and abs(ha - hb) <= 1e-8 * scale
+    assert used >= len(states) - 1  # the one call answered (almost) every step
+
+
+def test_a_one_call_that_does_not_converge_falls_back_to_the_python_iteration():
+    form, states = _states("trento-brittle-start", steps=3)
+    scene, state, t = states[-1]
+    posed = form.pose(scene, state, t + 0.01, 0.01)
+    solver = registry.solver("casadi_newton", one_call="vm", one_call_iterations=1,
+                             one_call_steps=1)
+    sol = solver.solve(posed)
+    assert sol.status.ok and not sol.info.get("one_call")
+    assert sol.iterations > 1
+
+
+def test_compiled_library_is_cached_on_disk(tmp_path):
+    if onecall.compiler() is None:
+        pytest.skip("no C compiler: the one call runs in CasADi's virtual machine")
+    form, states = _states("trento-brittle-start", steps=2)
+    scene, state, t = states[-1]
+    posed = form.pose(scene, state, t + 0.01, 0.01)
+    first = onecall.build(posed, iterations=2, steps=2)
+    again = onecall.build(posed, iterations=2, steps=2)
+    assert first.compiled and not first.cached and first.compile_time > 0
+    assert again.cached and again.compile_time == 0.0
+    assert list(onecall.cache_dir().glob("newton_*.so"))
+    za, _ = first(posed.x0, posed.p, posed.lb, posed.ub)
+    zb, _ = again(posed.x0, posed.p, posed.lb, posed.ub)
+    np.testing.assert_array_equal(za, zb)
+
+
+def test_one_call_setting_is_checked():
+    with pytest.raises(SettingError, match="one_call = 'yes'; choose one of"):
+        registry.solver("casadi_newton", one_call="yes")
+    with pytest.raises(SettingError, match="one_call_iterations = 0 must be a positive"):
+        registry.solver("casadi_newton", one_call_iterations=0)
