@@ -94,3 +94,8 @@ class ValidityWarning(LcpBasalWarning):
 
 class PluginWarning(LcpBasalWarning):
     """A plugin is broken or two installed plugins register the same name."""
+
+
+class IdentifiabilityWarning(LcpBasalWarning):
+    """A fitted parameter (or combination) is not determined by the data
+    (:func:`lcp_basal.fit`): its estimate is not a confident one."""

@@ -48,6 +48,7 @@ TOML layout (every table but ``[walls]``, ``[floor]`` and ``[run]`` is required)
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import re
 import reprlib
@@ -642,6 +643,35 @@ class Scene:
         r["save_times"] = list(r["save_times"])
         d["run"] = r
         return d
+
+    def to_toml(self) -> str:
+        """The scene as TOML text that :func:`load_scene` reads back to an equal scene (e.g.
+        the fitted scene of :func:`lcp_basal.fit`, for ``lcp-basal run``)."""
+        d = self.to_dict()
+        lines = [f"{k} = {_toml_value(d[k])}" for k in ("name", "description", "reference", "g")]
+        for table in ("grains", "bed", "walls", "floor", "protocol", "initial", "run"):
+            if table in d:
+                lines.append(f"\n[{table}]")
+                lines += [f"{k} = {_toml_value(v)}" for k, v in d[table].items() if v is not None]
+        return "\n".join(lines) + "\n"
+
+
+def _toml_value(v) -> str:
+    """One TOML value: a string (JSON's escapes are TOML's basic-string escapes), a number
+    (``repr`` round-trips a float; TOML spells infinities ``inf``), a bool, a list or a table."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, (int, float)):
+        v = float(v) if isinstance(v, float) else int(v)
+        if isinstance(v, float) and not math.isfinite(v):
+            return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+        return repr(v)
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()
+                               if x is not None) + "}"
+    return "[" + ", ".join(_toml_value(x) for x in v) + "]"
 
 
 # ----------------------------------------------------------------------------------------------
