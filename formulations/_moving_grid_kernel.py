@@ -442,11 +442,136 @@ def absmax(v):
     return m
 
 
+#: Outcomes of a column's step in :func:`batch_step`.
+B_SOLVED, B_PYTHON = 0, 1
+#: The per-column constants of :func:`batch_step` (columns of ``C``).
+BATCH_CONSTANTS = ("tan_phi_c", "tan_phi_e", "chi", "D", "wall", "H", "h_scale")
+
+
+def batch_step(C, tt, gp, dt, h, e, d, u, todo, Kg, eta, P, S, z, out, rtol, max_secant,
+               roundoff, mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, u_new,
+               y_new):
+    """One step of ``K`` independent columns (:func:`lcp_basal.batch.simulate_batch`): for
+    each column ``k`` with ``todo[k]``, exactly what one run's step does on the compiled
+    route -- ``MovingGrid.pose`` (the guess, the arrest thickness, the step's numbers),
+    ``enumeration``'s bypass test and secant search (:func:`thickness`), the core's residual
+    check (:func:`residuals`; the verdict itself is applied by the caller), ``read``
+    (``settle``, the mode label, the profile) -- with the same operations in the same order,
+    so the answers are the same to the bit.
+
+    ``code[k]``: :data:`B_SOLVED` (an answer, its residuals in ``res``, ``comp``: the caller
+    applies the core's verdict, :func:`lcp_basal.verdict.accepts`) or :data:`B_PYTHON` (the
+    Python search must decide, or a start from rest: the caller takes that step the ordinary
+    way). The new state goes to ``h, e, d`` (in place), ``u_new``,
+    ``y_new``, ``mode`` (the codes of :func:`thickness`, 5 = rest), ``gbs``, ``smax``, ``q``.
+    """
+    K, N = u.shape[0], u.shape[1] - 1
+    for k in range(K):
+        if not todo[k]:
+            continue
+        hn = h[k]
+        if not hn > 0.0:
+            code[k] = B_PYTHON
+            continue
+        tpc, tpe, chi, D, wall, H, h_scale = C[k, 0], C[k, 1], C[k, 2], C[k, 3], C[k, 4], \
+            C[k, 5], C[k, 6]
+        has_floor = not math.isnan(H)
+        vn = u[k, :N]
+        # MovingGrid.pose / _thickness_guess
+        change = dt * (e[k] - d[k])
+        h_guess = hn + max(min(change, 0.25 * hn), -0.25 * hn)
+        h_arrest = 1e-3 * min(D, chi * D, hn)
+        # MovingGridStep.__init__ and bind
+        g = gp[k]
+        G = g * (tt[k] - tpc)
+        U = max(absmax(vn), abs(G) * dt, g * (tpe - tpc) * dt)
+        if not (U > 0.0 and math.isfinite(U)):
+            U = 1.0
+        free_rate = tpe == tpc and not has_floor
+        thin_max = max(hn - h_arrest, 0.0) / (dt * U)
+        Pk = P[k]
+        Pk[I_N] = N
+        Pk[I_DETA] = 1.0 / N
+        Pk[I_HN] = hn
+        Pk[I_DT] = dt
+        Pk[I_G] = G
+        Pk[I_GP] = g
+        Pk[I_WALL] = wall
+        Pk[I_VISC] = chi * D * math.sqrt(g)
+        Pk[I_GMC] = (tpe - tpc) / (chi * D)
+        Pk[I_H] = H
+        Pk[I_ELL] = max(hn, h_scale)
+        Pk[I_HARR] = h_arrest
+        Pk[I_U] = U
+        Pk[I_HSC] = h_scale
+        Pk[I_REST] = 0.0
+        Pk[I_FREE] = 1.0 if free_rate else 0.0
+        Pk[I_FLOOR] = 1.0 if has_floor else 0.0
+        Pk[I_LB] = -thin_max
+        Pk[I_UB] = thin_max
+        n = N + (1 if free_rate else (2 if not has_floor else 3))
+        zk = z[:n]
+        m, hz, ev = thickness(Pk, Kg, vn, S, h_guess, rtol, max_secant, roundoff, mode_tol, zk)
+        evals[k] = ev
+        if m == UNDECIDED:
+            code[k] = B_PYTHON
+            continue
+        # the core's residual check of the answer (the verdict on it is the caller's)
+        residuals(Pk, Kg, vn, zk, out)
+        res[k] = out[4]
+        comp[k] = out[2]
+        code[k] = B_SOLVED
+        # MovingGrid._read_compiled: settle (exact), the label, the profile
+        hnew = hn + dt * U * z[N] if free_rate else hn + dt * U * (z[N] - z[N + 1])
+        ell_h = max(hn, hnew, h_scale)
+        if has_floor and abs(hnew - H) <= max(tol, 1e-12) * ell_h:
+            hnew = H
+        if abs(hnew - hn) <= 1e-12 * ell_h:
+            hnew = hn
+        if hnew <= h_arrest * (1.0 + 1e-6):
+            hnew = 0.0
+        if m == ENTRAIN or m == DETRAIN:
+            if hnew <= 0.0:
+                m = 5
+            else:
+                sc = max(tol, 1e-12) * max(hn, hnew, h_scale)
+                dh = hnew - hn
+                if has_floor and hnew >= H - sc:
+                    m = FLOOR
+                elif dh > sc:
+                    m = ENTRAIN
+                elif dh < -sc:
+                    m = DETRAIN
+                else:
+                    m = BYPASS
+        if hnew == 0.0:
+            mode[k] = 5
+            e[k] = 0.0
+            d[k] = hn / dt
+            h[k] = 0.0
+            for i in range(N + 1):
+                u_new[k, i] = 0.0
+                y_new[k, i] = eta[i] * 0.0
+            gbs[k] = 0.0
+            smax[k] = 0.0
+            q[k] = 0.0
+            continue
+        mode[k] = m
+        e[k] = max(hnew - hn, 0.0) / dt
+        d[k] = max(hn - hnew, 0.0) / dt
+        h[k] = hnew
+        gb, sm, qk = profile(Pk, Kg, vn, zk, hnew, eta, u_new[k], y_new[k])
+        gbs[k] = gb
+        smax[k] = max(sm, gb)
+        q[k] = qk
+
+
 #: the entry points (compiled) and the functions they call (registered as jitable)
 _FUNCTIONS = ("forward", "back", "shear", "reduced", "bypass", "secant", "residuals",
-              "pack", "thickness", "profile", "absmax")
+              "pack", "thickness", "profile", "absmax", "batch_step")
 _CALLED = ("_coefficients", "_scalars", "gamma_max", "forward", "back", "shear",
-           "reduced", "bypass", "secant", "pack")
+           "reduced", "bypass", "secant", "pack", "thickness", "residuals", "profile",
+           "absmax")
 
 
 # ---------------------------------------------------------------------------------------------

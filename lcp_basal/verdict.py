@@ -43,7 +43,7 @@ import numpy as np
 from .problems.residuals import Residuals, residuals_of
 from .solution import Solution, Status
 
-__all__ = ["VERDICT_TOL", "judge", "certify_no_solution"]
+__all__ = ["VERDICT_TOL", "judge", "accepts", "certify_no_solution"]
 
 #: The default verdict tolerance on the scaled natural-map residual.
 VERDICT_TOL = 1e-9
@@ -92,6 +92,13 @@ def judge(problem, sol, tol: float, solver_name: str = "solver"):
                         sol.solve_time, res, info, float(tol))
     return replace(sol, status=status, message=message, residuals=res, tol=float(tol),
                    info=info)
+
+
+def accepts(scaled, tol: float) -> np.ndarray:
+    """The verdict on claimed-solved answers from their scaled residuals, many at once (the
+    batched columns of :func:`lcp_basal.simulate_batch`): True where ``scaled <= tol``, never
+    for NaN or inf -- the rule :func:`judge` applies to one answer."""
+    return np.asarray(scaled, dtype=float) <= tol
 
 
 def certify_no_solution(problem):
