@@ -43,8 +43,10 @@ Larcher et al. 2018): the model's velocity profile at each sample time is averag
 measurement bins ``[k dz, (k+1) dz]`` (``dz = 2 mm``, the paper's PTV bins); the *surface
 velocity* is the top bin's; the *thickness* is the depth where the bin profile drops to 2 % of
 it (linear between bin centres); the *discharge* is ``∫ u dy`` of the bin profile down to that
-depth; the *maximum shear rate* is the top decile (90th percentile) of the discrete shear rates
-``Δu/Δy`` between bin centres above that depth (:func:`experiment_quantities`). The basal shear rate has no experimental
+depth; the *maximum shear rate* is the top decile of the discrete shear rates ``Δu/Δy`` between
+bin centres above that depth, read as the mean rate over the tenth of the depth where it is
+highest (a continuous reading; the 90th percentile of the set would jump when the set gains a
+member, see :func:`_top_decile`) (:func:`experiment_quantities`). The basal shear rate has no experimental
 definition and is the model's own. ``operator="exact"`` compares the model's own quantities
 (the moving grid's ``h``, ``u(0)``, ``q``, ``γ̇b``, ``γ̇max``) instead. Profile data are compared
 with the model profile interpolated at their depths (zero below the layer).
@@ -56,9 +58,9 @@ reflective) on ``r_i = (model_i - data_i) / sigma_i`` over the parameters in the
 (scaled by the starting values). Sensitivities are forward finite differences (relative step
 ``rel_step``, 1e-6 by default: the exact pair ``moving_grid``/``enumeration`` with fixed steps
 gives outputs smooth in the parameters to round-off), the ``p`` perturbed runs of each Jacobian
-computed in parallel as one zip sweep on the sweep engine (:func:`lcp_basal.sweep`, processes
-or Dask); every run of the fit is a member of the sweep directory ``out/members`` when ``out``
-is given, so a rerun of the same fit reuses them. Fixed time steps are used (the scene's ``dt``
+computed in parallel on the sweep engine's workers (a process pool, or Dask: ``engine``,
+``workers``, ``scheduler`` as for :func:`lcp_basal.sweep`; the scene values are set as the sweep
+sets them). Fixed time steps are used (the scene's ``dt``
 unless given): error-controlled steps change their sequence discretely with the parameters,
 which finite differences would read as noise.
 
@@ -83,7 +85,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -409,7 +410,7 @@ def experiment_quantities(y, u, dz: float = BIN_DZ) -> dict:
     surface velocity the top bin's, the thickness the depth where the bin profile (at the bin
     centres, linear between them) drops to 2 % of it, the discharge ``∫ u dy`` of the bin
     profile down to there, the maximum shear rate the top decile of the discrete rates
-    ``Δu/Δy`` between the bin centres above that depth. Bin averages make every quantity a
+    ``Δu/Δy`` between the bin centres above that depth (:func:`_top_decile`). Bin averages make every quantity a
     continuous function of the model's state (point samples would make ``h`` jump bin by bin).
     """
     y = np.asarray(y, dtype=float)
@@ -431,9 +432,31 @@ def experiment_quantities(y, u, dz: float = BIN_DZ) -> dict:
     # the bin profile is piecewise constant for the discharge: whole bins above h, then part
     full = int(min(math.floor(h / dz), nb))
     q = float(np.sum(ub[:full]) * dz + (ub[full] * (h - full * dz) if full < nb else 0.0))
-    rates = (ub[:k] - ub[1:k + 1]) / dz                # between centres down to the crossing
-    gmax = float(np.percentile(rates, TOP_PERCENTILE)) if rates.size else 0.0
-    return {"h": h, "surface_velocity": us, "discharge": q, "max_shear_rate": gmax}
+    # discrete rates between bin centres, down to the crossing (the last segment in part)
+    rates = (ub[:k] - ub[1:k + 1]) / dz
+    lengths = np.full(k, dz)
+    lengths[-1] = f * dz
+    return {"h": h, "surface_velocity": us, "discharge": q,
+            "max_shear_rate": _top_decile(rates, lengths)}
+
+
+def _top_decile(rates, lengths) -> float:
+    """The mean rate over the tenth of the layer's depth where the rate is highest (each
+    discrete rate weighted by the depth it spans).
+
+    The paper's "top decile of the discrete shear rates" read as a length-weighted mean of the
+    top tenth rather than the 90th percentile of the set: the percentile of a set jumps when the
+    2 % depth passes a bin centre and the set gains a member, which least squares cannot fit
+    across; the weighted mean moves continuously (with ten bins in the layer both are the
+    largest rate)."""
+    order = np.argsort(-rates, kind="stable")
+    r, w = rates[order], lengths[order]
+    target = (1.0 - TOP_PERCENTILE / 100.0) * float(np.sum(w))
+    if not target > 0:
+        return 0.0
+    before = np.r_[0.0, np.cumsum(w)[:-1]]
+    take = np.clip(target - before, 0.0, w)
+    return float(np.sum(r * take) / target)
 
 
 def observe(result, obs: Observations, operator: str = "experiment",
@@ -654,43 +677,79 @@ def _atomic_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _observed_run(task):
+    """One run of the fit (in this process, a worker process or a Dask worker): the model's
+    values of the observations, or why the run failed."""
+    from .simulate import simulate
+    scene, obs, operator, dz, formulation, solver, settings = task
+    try:
+        res = simulate(scene, formulation, solver, progress=False, **settings)
+    except Exception as exc:  # noqa: BLE001 - a failed run is reported with its reason
+        return None, f"{type(exc).__name__}: {exc}"
+    if not res.success:
+        return None, res.message
+    return observe(res, obs, operator, dz), None
+
+
 class _Model:
-    """The runs of one fit: parameter vectors to residual vectors, batched on the sweep
-    engine, each parameter vector run once."""
+    """The runs of one fit: parameter vectors to model values, each vector run once; a batch
+    (a Jacobian's perturbed runs) goes to the engine's workers together.
+
+    The runs are the sweep engine's members without their files: the scene with the values set
+    as :func:`lcp_basal.sweep` sets them, run by :func:`lcp_basal.simulate` in a worker that
+    returns only the observed values (a sweep member also writes and reads back its whole
+    result, ~0.3 s, ten times a short run here). The worker pool (or Dask client) lives for the
+    whole fit."""
 
     def __init__(self, base, params, obs, operator, dz, formulation, solver, engine, workers,
-                 scheduler, workdir, settings):
+                 scheduler, settings):
+        from .sweep import _engine, _workers
         self.base, self.params, self.obs = base, params, obs
         self.operator, self.dz = operator, dz
         self.formulation, self.solver = formulation, solver
-        self.engine, self.workers, self.scheduler = engine, workers, scheduler
-        self.workdir, self.settings = workdir, settings
+        self.engine = _engine(engine, scheduler)
+        self.workers, self.scheduler = _workers(workers), scheduler
+        self.settings = settings
         self.data, self.sigma = obs.data(), obs.sigma()
         self.cache: dict = {}
         self.runs = 0
+        self._pool = self._client = self._cluster = None
+
+    def _task(self, k):
+        scene = _scene_with(self.base, dict(zip(self.params, k)))
+        return (scene, self.obs, self.operator, self.dz, self.formulation, self.solver,
+                self.settings)
+
+    def _map(self, tasks):
+        if len(tasks) == 1 or self.engine == "serial" or self.workers == 1:
+            return [_observed_run(t) for t in tasks]
+        if self.engine == "dask":
+            if self._client is None:
+                from .sweep import _dask_client
+                self._client, self._cluster = _dask_client(self.scheduler, self.workers, 10.0)
+            return self._client.gather(self._client.map(_observed_run, tasks, pure=False))
+        if self._pool is None:
+            from concurrent.futures import ProcessPoolExecutor
+            self._pool = ProcessPoolExecutor(max_workers=self.workers)
+        return list(self._pool.map(_observed_run, tasks))
+
+    def close(self):
+        if self._pool is not None:
+            self._pool.shutdown()
+        if self._client is not None:
+            self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
 
     def model(self, xs) -> list:
         """The model values (observation order) at each parameter vector of ``xs``."""
-        from .sweep import member_result, sweep
         keys = [tuple(float(v) for v in x) for x in xs]
         todo = [k for k in dict.fromkeys(keys) if k not in self.cache]
         if todo:
-            # one run (the function at a new point) runs here; a Jacobian's runs in parallel
-            engine = "serial" if len(todo) == 1 else self.engine
-            ds = sweep(self.base, {p: [k[j] for k in todo] for j, p in enumerate(self.params)},
-                       self.formulation, self.solver, mode="zip", engine=engine,
-                       workers=self.workers, scheduler=self.scheduler, out=self.workdir,
-                       force=True, progress=False, **self.settings)
+            for k, (m, why) in zip(todo, self._map([self._task(k) for k in todo])):
+                self.cache[k] = (m, None if m is not None else
+                                 f"{dict(zip(self.params, k))}: {why}")
             self.runs += len(todo)
-            status = np.asarray(ds["status"].values).reshape(-1)
-            member = np.asarray(ds["member_key"].values).reshape(-1)
-            message = np.asarray(ds["message"].values).reshape(-1)
-            for k, st, key, msg in zip(todo, status, member, message):
-                if str(st) != "complete":
-                    self.cache[k] = (None, f"{dict(zip(self.params, k))}: {st}: {msg}")
-                    continue
-                res = member_result(self.workdir, str(key))
-                self.cache[k] = (observe(res, self.obs, self.operator, self.dz), None)
         out = []
         for k in keys:
             m, why = self.cache[k]
@@ -710,7 +769,7 @@ class _RunFailed(Exception):
 def fit(scene, observations, params, *, start=None, bounds=None, formulation="moving_grid",
         solver=None, operator: str = "experiment", dz: float = BIN_DZ, t_end=None, dt=None,
         cells=None, rel_step: float = 1e-6, max_nfev: int = 60, engine: str | None = None,
-        workers: int | None = None, scheduler: str | None = None, out=None,
+        workers: int | None = None, scheduler: str | None = None,
         formulation_options=None, solver_options=None) -> FitResult:
     """Fit scene parameters to observations by bounded weighted least squares.
 
@@ -742,8 +801,6 @@ def fit(scene, observations, params, *, start=None, bounds=None, formulation="mo
     engine, workers, scheduler : optional
         Where the runs go (:func:`lcp_basal.sweep`): ``"processes"`` (default), ``"dask"``,
         ``"serial"``.
-    out : path, optional
-        Directory that keeps every run of the fit (``out/members``; a rerun reuses them).
 
     Returns
     -------
@@ -818,14 +875,8 @@ def fit(scene, observations, params, *, start=None, bounds=None, formulation="mo
     settings = {"t_end": t_end, "dt": dt, "cells": cells, "save_times": save,
                 "formulation_options": formulation_options, "solver_options": solver_options}
     settings = {k: v for k, v in settings.items() if v is not None}
-    tmp = None
-    if out is None:
-        tmp = tempfile.TemporaryDirectory(prefix="lcp-basal-fit-")
-        workdir = Path(tmp.name) / "runs"
-    else:
-        workdir = Path(out) / "runs"
     model = _Model(base, params, obs, operator, dz, formulation, solver, engine, workers,
-                   scheduler, workdir, settings)
+                   scheduler, settings)
     scale = np.where(np.abs(x0) > 0, np.abs(x0), 1.0)
 
     def steps(x):
@@ -857,8 +908,7 @@ def fit(scene, observations, params, *, start=None, bounds=None, formulation="mo
         m_fit = model.model([x])[0]
         m_start = model.model([x0])[0]
     finally:
-        if tmp is not None:
-            tmp.cleanup()
+        model.close()
     r = (m_fit - model.data) / model.sigma
     chi2 = float(r @ r)
     dof = int(model.data.size - len(params))
@@ -898,7 +948,9 @@ def _uncertainty(J, x, params):
     Jr = J * xs                                           # relative units: d(model)/d(log x)
     _, s, Vt = np.linalg.svd(Jr, full_matrices=False)
     smax = float(s[0]) if s.size else 0.0
-    inv_s2 = np.where(s > 1e-14 * max(smax, 1e-300), 1.0 / np.maximum(s, 1e-300) ** 2, np.inf)
+    with np.errstate(over="ignore", divide="ignore"):
+        inv_s2 = np.where(s > 1e-14 * max(smax, 1e-300), 1.0 / np.maximum(s, 1e-300) ** 2,
+                          np.inf)
     with np.errstate(invalid="ignore"):
         cov_rel = np.zeros((p, p))
         for k in range(s.size):
