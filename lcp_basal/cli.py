@@ -7,6 +7,8 @@
                   [--out DIR] [--force]
     lcp-basal sweep SCENE --param KEY=V1,V2,... [--param ...] [--grid | --zip] --out DIR
                     [--workers N] [--scheduler ADDRESS] [--plot] [run options]
+    lcp-basal fit SCENE DATA.csv --param KEY [--param ...] [--bounds KEY=LO,HI] [--start KEY=V]
+                  [--profiles P.csv] [--operator experiment|exact] --out DIR [--workers N]
     lcp-basal scenes
     lcp-basal list
     lcp-basal figures [--out DIR] [--quick]
@@ -75,6 +77,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--formulation-option", action="append", default=[], metavar="KEY=VALUE",
                    help="a setting of the formulation, likewise; repeatable")
     _sweep_parser(sub)
+    _fit_parser(sub)
     sub.add_parser("scenes", help="list the built-in scenes")
     sub.add_parser("list", help="list formulations, solvers and the pairs that work")
     f = sub.add_parser("figures", help="reproduce the model panels of Capart (2023): figures 2, "
@@ -183,6 +186,76 @@ def _sweep(args) -> int:
     if args.plot:
         from .regime_map import plot_regime_map
         print(f"  regime map        {plot_regime_map(ds, Path(args.out) / 'regime_map.png')}")
+    return 0
+
+
+def _fit_parser(sub) -> None:
+    f = sub.add_parser("fit", help="fit scene parameters (e.g. grains.chi, bed.tan_phi_e) to "
+                                   "measured h(t), u(t) and profiles by weighted least squares")
+    f.add_argument("scene", help="built-in scene name or TOML file (its other values are kept)")
+    f.add_argument("data", help="observations: CSV ('t [s],h [m],h_sigma [m],...', see "
+                                "lcp_basal.fit) or netCDF")
+    f.add_argument("--param", action="append", required=True, metavar="KEY",
+                   help="a scene TOML path to fit; repeatable, e.g. --param grains.chi")
+    f.add_argument("--bounds", action="append", default=[], metavar="KEY=LO,HI",
+                   help="bounds of a fitted parameter (default: a factor 4 around the start, "
+                        "within what the scene accepts)")
+    f.add_argument("--start", action="append", default=[], metavar="KEY=VALUE",
+                   help="starting value (default: the scene's)")
+    f.add_argument("--profiles", default=None, help="velocity profiles u(y): CSV "
+                                                     "'t [s],y [m],u [m/s],u_sigma [m/s]'")
+    f.add_argument("--operator", choices=("experiment", "exact"), default="experiment",
+                   help="observe the model as the experiments do (2 %% thickness, top-decile "
+                        "shear rate on 2 mm bins; default) or by its exact quantities")
+    f.add_argument("--out", required=True, help="directory for fit.json, fitted.toml, fit.png")
+    f.add_argument("--force", action="store_true", help="replace the files of an earlier fit")
+    f.add_argument("--workers", type=int, default=None, help="worker processes for the "
+                                                             "finite differences")
+    f.add_argument("--engine", choices=("processes", "dask", "serial"), default=None,
+                   help="where the runs go (default processes)")
+    f.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a Dask scheduler")
+    f.add_argument("--formulation", default="moving_grid", help="formulation plugin name")
+    f.add_argument("--solver", default=None, help="solver plugin name")
+    f.add_argument("--cells", type=int, default=None, help="cells across the layer")
+    f.add_argument("--dt", type=float, default=None, help="time step [s]")
+    f.add_argument("--t-end", type=float, default=None, help="duration [s] (default: the "
+                                                             "scene's)")
+    f.add_argument("--max-nfev", type=int, default=60, help="largest number of evaluations")
+
+
+def _key_values(items, flag, pair=False):
+    from .errors import SettingError
+    out = {}
+    for text in items:
+        key, sep, raw = text.partition("=")
+        try:
+            vals = [float(v) for v in raw.split(",")] if sep else []
+        except ValueError:
+            vals = []
+        if not key.strip() or len(vals) != (2 if pair else 1):
+            raise SettingError(f"{flag} {text!r} must be KEY=" + ("LO,HI" if pair else "VALUE")
+                               + f" with numbers, e.g. {flag} grains.chi="
+                               + ("0.1,1.0" if pair else "0.4"))
+        out[key.strip()] = tuple(vals) if pair else vals[0]
+    return out
+
+
+def _fit(args) -> int:
+    from .fit import fit, read_observations
+    obs = read_observations(args.data, profiles=args.profiles)
+    fr = fit(args.scene, obs, args.param, start=_key_values(args.start, "--start") or None,
+             bounds=_key_values(args.bounds, "--bounds", pair=True) or None,
+             formulation=args.formulation, solver=args.solver, operator=args.operator,
+             t_end=args.t_end, dt=args.dt, cells=args.cells, max_nfev=args.max_nfev,
+             engine=args.engine, workers=args.workers, scheduler=args.scheduler)
+    paths = fr.write(args.out, force=args.force)
+    print(f"{fr.scene.name}: fitted {len(fr.params)} parameter(s) to {obs.size} values in "
+          f"{fr.simulations} runs ({fr.wall_time:.1f} s), chi2/dof = {fr.reduced_chi2:.3g}"
+          + ("" if fr.identifiable else "  -- NOT IDENTIFIABLE, see fit.json"))
+    for k in fr.params:
+        print(f"  {k:24s} {fr.values[k]:.6g} +- {fr.stderr[k]:.2g}   (start {fr.start[k]:.6g})")
+    for name, path in paths.items():
+        print(f"  {name:24s} {path}")
     return 0
 
 
@@ -327,6 +400,8 @@ def main(argv=None) -> int:
             return _run(args)
         if args.command == "sweep":
             return _sweep(args)
+        if args.command == "fit":
+            return _fit(args)
         if args.command == "scenes":
             return _scenes()
         if args.command == "figures":
