@@ -20,7 +20,6 @@ are not drawn.
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 from pathlib import Path
@@ -37,13 +36,18 @@ _LABELS = {"protocol.theta_deg": r"$\theta$ (deg)", "bed.tan_phi_e": r"$\tan\phi
            "grains.chi": r"$\chi$", "grains.D": "$D$ (m)", "floor.H": "$H$ (m)"}
 
 
-def loci_of(doc: dict, values: dict) -> tuple[float, float]:
+def loci_of(doc: dict, values: dict, signed: bool = False) -> tuple[float, float]:
     """``(h_e, h_c)`` [m] of the scene document ``doc`` (TOML layout) with the swept
     ``values`` (TOML path -> value) applied; NaN where a locus does not exist (no walls, a
-    scheduled inclination, or below its threshold)."""
+    scheduled inclination, or -- unless ``signed`` -- below its threshold, where the closed
+    form is negative)."""
     from .analytic import loci
     from .sweep import _assign
-    d = copy.deepcopy(doc)
+    # copies of the tables a locus reads (a deep copy of the scene per point is slow)
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in doc.items() if k != "run"}
+    if "schedule" in d.get("protocol", {}):
+        d["protocol"]["schedule"] = [dict(p) for p in d["protocol"]["schedule"]]
+    d["run"] = {}
     for k, v in values.items():
         _assign(d, k, v, values)
     walls = d.get("walls")
@@ -62,6 +66,8 @@ def loci_of(doc: dict, values: dict) -> tuple[float, float]:
         return math.nan, math.nan
     h_e, h_c = loci(math.tan(math.radians(theta)), tan_e, tan_c, walls["W"], walls["mu_w"])
     h_e, h_c = float(np.asarray(h_e)), float(np.asarray(h_c))
+    if signed:
+        return h_e, h_c
     return (h_e if h_e >= 0.0 else math.nan), (h_c if h_c >= 0.0 else math.nan)
 
 
@@ -100,8 +106,10 @@ def plot_regime_map(ds, path, *, x: str | None = None, y: str | None = None) -> 
     plt = pyplot()
     two = y is not None
     with plt.rc_context(STYLE):
-        fig, axes = plt.subplots(1, 2 if two else 1, figsize=(7.2 if two else 3.8, 3.6 if two else 3.1),
-                                 constrained_layout=True, squeeze=False)
+        fig, axes = plt.subplots(1, 2 if two else 1,
+                                 figsize=(7.4 if two else 3.8, 3.6 if two else 3.1),
+                                 layout="constrained", squeeze=False)
+        fig.get_layout_engine().set(wspace=0.12)
         axes = axes[0]
         if two:
             _map_panel(fig, axes[0], ds, doc, x, y)
@@ -146,19 +154,20 @@ def _map_panel(fig, ax, ds, doc, x, y):
     cb = fig.colorbar(mesh, ax=ax, ticks=levels, pad=0.02)
     cb.set_label(r"final $h$ (mm)")
     # the entrainment locus at the colour levels: where the colours should sit at steady state
-    fx = np.linspace(_edges(xs)[0], _edges(xs)[-1], 121)
-    fy = np.linspace(_edges(ys)[0], _edges(ys)[-1], 121)
-    he = np.array([[loci_of(doc, {x: float(a), y: float(b)})[0] for a in fx] for b in fy]) * 1e3
+    fx = np.linspace(_edges(xs)[0], _edges(xs)[-1], 81)
+    fy = np.linspace(_edges(ys)[0], _edges(ys)[-1], 81)
+    he = np.array([[loci_of(doc, {x: float(a), y: float(b)}, signed=True)[0] for a in fx]
+                   for b in fy]) * 1e3
     # no contours over members that did not run: mask by the nearest member
     near = ok[np.abs(fy[:, None] - ys[None, :]).argmin(axis=1)][:, np.abs(
         fx[:, None] - xs[None, :]).argmin(axis=1)]
     he = np.where(near, he, np.nan)
     if np.any(np.isfinite(he)):
-        cs = ax.contour(fx, fy, np.where(near, np.nan_to_num(he, nan=0.0), np.nan), levels=levels[1:-1] if
+        cs = ax.contour(fx, fy, np.maximum(he, 0.0), levels=levels[1:-1] if
                         len(levels) > 2 else levels, colors="white", linewidths=0.7)
         ax.clabel(cs, fmt="%g", fontsize=6.5, inline_spacing=2)
-        onset = np.where(near, np.where(np.isfinite(he), 1.0, -1.0), np.nan)
-        ax.contour(fx, fy, onset, levels=[0.0], colors="white", linestyles="--",
+        # h_e = 0: tan theta = tan phi_e, the onset of erosion from rest
+        ax.contour(fx, fy, he, levels=[0.0], colors="white", linestyles="--",
                    linewidths=1.0)
     modes = ds.final_mode.transpose(y, x).values
     seen = []

@@ -219,13 +219,19 @@ def sweep(scene, params: dict, formulation="moving_grid", solver=None, *, mode: 
     form_spec, solver_spec = _check_plugins(base, formulation, solver, settings)
     plan = _Plan(base, keys, columns, members, mode, formulation, solver, form_spec, solver_spec,
                  settings)
-    place = None if out is None else _Place(out, plan.spec(), force)
+    client = cluster = place = None
     try:
-        return _execute(plan, place, engine, workers, scheduler, connect_timeout, progress,
-                        handle_signals)
+        if engine == "dask":   # reached (or started) before anything is written or run
+            client, cluster = _dask_client(scheduler, workers, connect_timeout)
+        place = None if out is None else _Place(out, plan.spec(), force)
+        return _execute(plan, place, engine, workers, client, progress, handle_signals)
     finally:
         if place is not None:
             place.release()
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def member_key(scene, formulation="moving_grid", solver=None, **settings) -> str:
@@ -760,8 +766,7 @@ class _Stop:
         self._old = {}
 
 
-def _execute(plan, place, engine, workers, scheduler, connect_timeout, progress,
-             handle_signals):
+def _execute(plan, place, engine, workers, client, progress, handle_signals):
     todo = []
     for key, task in plan.tasks.items():
         rec = place.done(key) if place is not None else None
@@ -769,9 +774,6 @@ def _execute(plan, place, engine, workers, scheduler, connect_timeout, progress,
             plan.records[key] = rec
         else:
             todo.append(dict(task, keep=place is not None))
-    client = cluster = None
-    if engine == "dask" and todo:
-        client, cluster = _dask_client(scheduler, workers, connect_timeout)
     show = sys.stderr.isatty() if progress is None else bool(progress)
     bar = None
     if show and todo:
@@ -805,10 +807,6 @@ def _execute(plan, place, engine, workers, scheduler, connect_timeout, progress,
         stop.restore()
         if bar is not None:
             bar.close()
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
     ds = _dataset(plan, interrupted=stop.signal is not None)
     if stop.signal is not None:
         name = signal.Signals(stop.signal).name

@@ -71,7 +71,7 @@ def test_an_unreachable_scheduler_is_refused_before_any_member_runs(tmp_path):
         lcp_basal.sweep("parez-stop", {"floor.H": [5.0]}, scheduler="tcp://127.0.0.1:9",
                         connect_timeout=1.0, out=out, **SHORT)
     assert "\n" not in str(info.value)
-    assert not (out / "members").exists() or not list((out / "members").iterdir())
+    assert not out.exists()
 
 
 def test_engine_dask_without_an_address_starts_its_own_local_cluster():
