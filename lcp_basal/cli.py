@@ -212,7 +212,8 @@ def _fit_parser(sub) -> None:
     f.add_argument("--workers", type=int, default=None, help="worker processes for the "
                                                              "finite differences")
     f.add_argument("--engine", choices=("processes", "dask", "serial"), default=None,
-                   help="where the runs go (default processes)")
+                   help="where the runs go (default serial: in this process; processes "
+                        "or dask pay off when one run takes seconds)")
     f.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a Dask scheduler")
     f.add_argument("--formulation", default="moving_grid", help="formulation plugin name")
     f.add_argument("--solver", default=None, help="solver plugin name")

@@ -707,7 +707,10 @@ class _Model:
         self.base, self.params, self.obs = base, params, obs
         self.operator, self.dz = operator, dz
         self.formulation, self.solver = formulation, solver
-        self.engine = _engine(engine, scheduler)
+        # serial by default: a worker pool is started per fit, and its workers' start (import,
+        # compiled kernels, ~1 s) outweighs the parallel runs unless a run takes seconds
+        self.engine = "serial" if engine is None and scheduler is None else \
+            _engine(engine, scheduler)
         self.workers, self.scheduler = _workers(workers), scheduler
         self.settings = settings
         self.data, self.sigma = obs.data(), obs.sigma()
@@ -799,8 +802,11 @@ def fit(scene, observations, params, *, start=None, bounds=None, formulation="mo
     max_nfev : int
         Largest number of least-squares evaluations.
     engine, workers, scheduler : optional
-        Where the runs go (:func:`lcp_basal.sweep`): ``"processes"`` (default), ``"dask"``,
-        ``"serial"``.
+        Where the runs go: ``"serial"`` (default: in this process), ``"processes"`` (a pool of
+        ``workers`` for the whole fit, each Jacobian's runs in parallel), ``"dask"`` (a
+        ``LocalCluster``, or the scheduler at ``scheduler``). Parallel runs pay off when a run
+        takes seconds: a pool's workers take ~1 s to start (``python -m
+        lcp_basal.bench.fitting``).
 
     Returns
     -------
