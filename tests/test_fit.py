@@ -219,3 +219,39 @@ def test_parallel_sensitivities_equal_serial_ones():
     b = fit(scene, obs, params, engine="processes", workers=2, **kw)
     assert a.values == b.values and a.stderr == b.stderr
     np.testing.assert_array_equal(a.model, b.model)
+
+
+def test_profiles_alone_identify_chi_and_the_exact_operator_works():
+    scene, t_end = _trento(0.6)
+    times = [0.2, 0.4, 0.6]
+    res = lcp_basal.simulate(scene, t_end=t_end, save_times=times, progress=False, **RUN)
+    depths = np.linspace(0.0, 0.008, 9)
+    obs = synthetic_observations(res, [], (), profile_times=times, profile_depths=depths,
+                                 seed=2, operator="exact")
+    fr = fit(scene, obs, ["grains.chi"], start={"grains.chi": 0.34 * 1.3}, t_end=t_end,
+             operator="exact", engine="serial", **RUN)
+    assert fr.identifiable
+    assert fr.values["grains.chi"] == pytest.approx(0.34, rel=0.03)
+    assert abs(fr.values["grains.chi"] - 0.34) < 3 * fr.stderr["grains.chi"]
+
+
+def test_the_command_line_fits_and_refuses_bad_files_in_one_line(tmp_path, capsys):
+    from lcp_basal.cli import main
+    scene, t_end = _trento(0.3)
+    obs = _data(scene, t_end, seed=9, quantities=("h", "surface_velocity"))
+    h, us = obs.series
+    lines = ["t [s],h [m],h_sigma [m],surface_velocity [m/s],surface_velocity_sigma [m/s]"]
+    lines += [",".join(repr(float(v)) for v in (t, a, b, c, d))
+              for t, a, b, c, d in zip(h.t, h.value, h.sigma, us.value, us.sigma)]
+    data = _csv(tmp_path, "\n".join(lines) + "\n")
+    args = ["fit", "trento-brittle-start", str(data), "--param", "grains.chi", "--start",
+            "grains.chi=0.4", "--t-end", str(t_end), "--dt", "0.02", "--cells", "40", "--out",
+            str(tmp_path / "out")]
+    assert main(args) == 0
+    assert "grains.chi" in capsys.readouterr().out
+    assert (tmp_path / "out" / "fitted.toml").exists()
+    bad = _csv(tmp_path, "t [s],h [cm],h_sigma [cm]\n0.1,1.0,0.01\n", "bad.csv")
+    args[2] = str(bad)
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "[cm], expected [m]" in err
