@@ -94,7 +94,7 @@ def test_columbia_like_recovery_of_chi_and_tan_phi_c():
     scene = get_scene("columbia-fragile-start")
     obs = _data(scene, 0.8, seed=5)
     fr = fit(scene, obs, ["grains.chi", "grains.tan_phi_c"],
-             start={"grains.chi": 0.517 * 0.7, "grains.tan_phi_c": 0.352 * 0.9}, t_end=0.8,
+             start={"grains.chi": 0.517 * 0.7, "grains.tan_phi_c": 0.352 * 0.7}, t_end=0.8,
              engine="serial", **RUN)
     assert fr.identifiable
     assert fr.values["grains.chi"] == pytest.approx(0.517, rel=0.03)
@@ -255,3 +255,25 @@ def test_the_command_line_fits_and_refuses_bad_files_in_one_line(tmp_path, capsy
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "[cm], expected [m]" in err
+
+
+def test_netcdf_observations_read_with_units_and_wrong_units_are_refused(tmp_path):
+    import xarray as xr
+    t = np.array([0.1, 0.2, 0.3])
+    ds = xr.Dataset(
+        {"h": ("t", [0.010, 0.012, 0.013], {"units": "m"}),
+         "h_sigma": ("t", [1e-4, 1e-4, 1e-4], {"units": "m"}),
+         "u": (("t_profile", "y"), [[0.5, 0.3, np.nan]], {"units": "m/s"}),
+         "u_sigma": (("t_profile", "y"), [[0.01, 0.01, np.nan]], {"units": "m/s"})},
+        coords={"t": ("t", t, {"units": "s"}), "t_profile": ("t_profile", [0.2], {"units": "s"}),
+                "y": ("y", [0.0, 0.002, 0.004], {"units": "m"})})
+    path = tmp_path / "obs.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    obs = read_observations(path)
+    assert [s.name for s in obs.series] == ["h"] and len(obs.profiles) == 1
+    np.testing.assert_array_equal(obs.profiles[0].y, [0.0, 0.002])     # the padding dropped
+    assert obs.size == 5
+    ds["h"].attrs["units"] = "cm"
+    ds.to_netcdf(tmp_path / "bad.nc", engine="h5netcdf")
+    with pytest.raises(SettingError, match=r"\[cm\], expected \[m\]"):
+        read_observations(tmp_path / "bad.nc")
