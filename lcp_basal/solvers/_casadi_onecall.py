@@ -30,8 +30,10 @@ for every solver.
 Compilation and its cache
 -------------------------
 With a C compiler (``cc`` on the path, or ``$CC``) the Function is generated as C
-(:class:`casadi.CodeGenerator`), compiled once into a shared library and loaded with
-:func:`casadi.external`. The library is cached on disk under ``$LCP_BASAL_CACHE`` (default
+(:class:`casadi.CodeGenerator`), compiled once into a shared library, and called through
+:mod:`ctypes` on numpy buffers the run owns (:class:`_Direct`: a ``casadi.Function`` call
+converts its inputs and outputs to DM, 100-130 us at N = 200, most of a step), with
+:func:`casadi.external` as the fallback. The library is cached on disk under ``$LCP_BASAL_CACHE`` (default
 ``~/.cache/lcp_basal/casadi``), named by a hash of the generated source, so later runs and
 processes load it in milliseconds; :func:`build` reports the generation and compile times.
 Without a compiler the same Function runs in CasADi's virtual machine. Nothing here is module
@@ -75,6 +77,48 @@ def compiler() -> str | None:
     return None
 
 
+class _Direct:
+    """The compiled Function called through ctypes on numpy buffers it owns (no CasADi DM
+    conversion: the crossing costs 1-2 us instead of the 100-130 us of a ``casadi.Function``
+    call with these four inputs at N = 200). The buffers and the work vectors are this
+    object's, and it lives in one run's session, so two runs never share them."""
+
+    def __init__(self, library: str, n: int, npar: int):
+        import ctypes
+        lib = ctypes.CDLL(library)
+        fn = lib.lcp_basal_newton
+        ci = ctypes.c_longlong
+        if lib.lcp_basal_newton_casadi_int_size() != ctypes.sizeof(ci):
+            raise OSError("casadi_int is not a 64-bit integer in this library")
+        sz = [ci() for _ in range(4)]
+        lib.lcp_basal_newton_work(*[ctypes.byref(x) for x in sz])
+        n_arg, n_res, n_iw, n_w = (x.value for x in sz)
+        DP = ctypes.POINTER(ctypes.c_double)
+        self.z0, self.p = np.zeros(n), np.zeros(npar)
+        self.lb, self.ub, self.stop = np.zeros(n), np.zeros(n), np.zeros(1)
+        self.z, self.psi = np.zeros(n), np.zeros(1)
+        self.iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self.w = np.zeros(max(n_w, 1))
+        self._arg = (DP * n_arg)(*[a.ctypes.data_as(DP) for a in (self.z0, self.p, self.lb,
+                                                                  self.ub, self.stop)])
+        self._res = (DP * n_res)(self.z.ctypes.data_as(DP), self.psi.ctypes.data_as(DP))
+        fn.argtypes = [ctypes.POINTER(DP), ctypes.POINTER(DP), ctypes.c_void_p,
+                       ctypes.c_void_p, ctypes.c_int]
+        fn.restype = ctypes.c_int
+        self._fn, self._lib = fn, lib
+        self._iwp, self._wp = self.iw.ctypes.data, self.w.ctypes.data
+
+    def __call__(self, z0, p, lb, ub, psi_stop):
+        self.z0[:] = z0
+        self.p[:] = p
+        np.maximum(lb, -_BIG, out=self.lb)
+        np.minimum(ub, _BIG, out=self.ub)
+        self.stop[0] = psi_stop
+        if self._fn(self._arg, self._res, self._iwp, self._wp, 0) != 0:
+            raise RuntimeError("the compiled Newton function returned an error")
+        return self.z.copy(), float(self.psi[0])
+
+
 @dataclass
 class OneCall:
     """A built one-call Newton Function and what building it cost.
@@ -82,7 +126,7 @@ class OneCall:
     Attributes
     ----------
     function : casadi.Function
-        ``newton(z0, p, lb, ub) -> (z, psi)``.
+        ``newton(z0, p, lb, ub, psi_stop) -> (z, psi)``.
     compiled : bool
         True when it runs as compiled C.
     generate_time, compile_time : float
@@ -91,6 +135,8 @@ class OneCall:
         The compiled library came from the disk cache.
     iterations, steps : int
         ``K`` and ``L`` (see the module docstring).
+    library : str or None
+        The compiled library's path.
     """
 
     function: object
@@ -100,9 +146,16 @@ class OneCall:
     cached: bool
     iterations: int
     steps: int
+    library: str | None = None
+    direct: object = None
 
-    def __call__(self, z0, p, lb, ub):
-        out = self.function(z0, p, np.maximum(lb, -_BIG), np.minimum(ub, _BIG))
+    def __call__(self, z0, p, lb, ub, psi_stop=0.0):
+        """``(z, psi)`` from ``z0``, stopping once ``psi <= psi_stop`` (or no longer
+        decreasing): through ctypes on the compiled library when there is one (zero-copy
+        buffers), else a CasADi call."""
+        if self.direct is not None:
+            return self.direct(z0, p, lb, ub, psi_stop)
+        out = self.function(z0, p, np.maximum(lb, -_BIG), np.minimum(ub, _BIG), psi_stop)
         return np.asarray(out[0]).reshape(-1), float(out[1])
 
 
@@ -184,31 +237,52 @@ def _solve_bordered(ca, J, rhs, N, n):
     return ca.vertcat(dv, dr)
 
 
+#: Codes of the box kinds (``_kind_codes``)
+_KIND_NAMES = ("free", "lo", "hi", "both", "fixed")
+
+
+def _kind_codes(lb, ub) -> np.ndarray:
+    """Per component 0 free, 1 lower bound only, 2 upper only, 3 both, 4 fixed (vectorised:
+    the key of every solve is built from it)."""
+    lo, hi = np.isfinite(lb), np.isfinite(ub)
+    code = lo.astype(np.int8) + 2 * hi.astype(np.int8)
+    code[lo & hi & (lb == ub)] = 4
+    return code
+
+
 def _kinds(lb, ub):
-    out = []
-    for lo, hi in zip(np.asarray(lb), np.asarray(ub)):
-        flo, fhi = np.isfinite(lo), np.isfinite(hi)
-        if flo and fhi and lo == hi:
-            out.append("fixed")
-        elif flo and fhi:
-            out.append("both")
-        elif flo:
-            out.append("lo")
-        elif fhi:
-            out.append("hi")
-        else:
-            out.append("free")
-    return tuple(out)
+    return tuple(_KIND_NAMES[c] for c in _kind_codes(np.asarray(lb), np.asarray(ub)))
 
 
 def key_of(problem, iterations: int, steps: int):
     """The session/cache key of ``problem``'s one-call Function (its structure, sizes, box
     kinds and the iteration counts)."""
     return ("casadi_onecall", problem.structure, problem.n, problem.p.size,
-            _kinds(problem.lb, problem.ub), iterations, steps)
+            _kind_codes(problem.lb, problem.ub).tobytes(), iterations, steps)
 
 
-def build(problem, iterations: int = 12, steps: int = 6, sigma: float = 1e-4,
+def _library_key(problem, iterations, steps, sigma) -> str:
+    """The disk-cache name of ``problem``'s compiled Function: a hash of its key
+    (:func:`key_of`), the Armijo constant, CasADi's version and the source of the module that
+    writes ``F`` and of this one -- so an edit of the equations (or of this code) compiles
+    afresh, and an unchanged structure loads without tracing."""
+    import inspect
+    import casadi as ca
+    h = hashlib.sha256(repr((key_of(problem, iterations, steps), sigma, ca.__version__,
+                             _FORMAT)).encode())
+    for obj in (type(problem), build):
+        try:
+            h.update(Path(inspect.getsourcefile(obj)).read_bytes())
+        except (TypeError, OSError):  # no source to hash: never reuse a library
+            h.update(str(time.time_ns()).encode())
+    return h.hexdigest()[:24]
+
+
+#: Version of the generated function's layout (part of the cache key)
+_FORMAT = 4
+
+
+def build(problem, iterations: int = 6, steps: int = 3, sigma: float = 1e-4,
           compile: str = "auto") -> OneCall:
     """The one-call Newton Function of ``problem``'s structure (module docstring).
 
@@ -222,8 +296,52 @@ def build(problem, iterations: int = 12, steps: int = 6, sigma: float = 1e-4,
     compile : {"auto", "yes", "no"}
         Compile to C ("auto": when a compiler is found).
     """
-    import casadi as ca
     t0 = time.perf_counter()
+    n, npar = problem.n, problem.p.size
+    cc = compiler() if compile != "no" else None
+    if compile == "yes" and cc is None:
+        from ..errors import SolverUnavailable
+        raise SolverUnavailable("casadi_newton one_call='jit' needs a C compiler (cc or gcc "
+                                "on the path, or $CC); use one_call='vm' or 'off'")
+    if cc is not None:
+        so = cache_dir() / f"newton_{_library_key(problem, iterations, steps, sigma)}.so"
+        if so.exists():  # compiled before, by this or another run: load it, trace nothing
+            return _load(so, n, npar, time.perf_counter() - t0, 0.0, True, iterations, steps)
+    newton = _function(problem, iterations, steps, sigma)
+    gen = time.perf_counter() - t0
+    if cc is None:
+        return OneCall(newton, False, gen, 0.0, False, iterations, steps)
+    import casadi as ca
+    t1 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator("lcp_basal_newton.c", {"with_header": False})
+        cg.add(newton)
+        cg.generate(tmp + os.sep)
+        gen += time.perf_counter() - t1
+        t2 = time.perf_counter()
+        so.parent.mkdir(parents=True, exist_ok=True)
+        part = so.parent / f".{so.stem}.{os.getpid()}.so"
+        subprocess.run([cc, "-O1", "-shared", "-fPIC", "-o", str(part),
+                        str(Path(tmp, "lcp_basal_newton.c")), "-lm"], check=True,
+                       capture_output=True, timeout=600)
+        os.replace(part, so)  # atomic: a concurrent run sees a whole library or none
+    return _load(so, n, npar, gen, time.perf_counter() - t2, False, iterations, steps)
+
+
+def _load(so: Path, n, npar, gen, comp, cached, iterations, steps) -> OneCall:
+    import casadi as ca
+    fun = ca.external("lcp_basal_newton", str(so))
+    try:
+        direct = _Direct(str(so), n, npar)
+    except (OSError, AttributeError):  # no ctypes route on this platform: the CasADi call
+        direct = None
+    return OneCall(fun, True, gen, comp, cached, iterations, steps, library=str(so),
+                   direct=direct)
+
+
+def _function(problem, iterations, steps, sigma):
+    """The CasADi Function ``newton(z0, p, lb, ub) -> (z, psi)`` (module docstring)."""
+    import casadi as ca
     n, npar = problem.n, problem.p.size
     kinds = _kinds(problem.lb, problem.ub)
     z, p = ca.SX.sym("z", n), ca.SX.sym("p", npar)
@@ -238,52 +356,51 @@ def build(problem, iterations: int = 12, steps: int = 6, sigma: float = 1e-4,
     d = _solve_bordered(ca, J, -Phi, N, n) if N is not None else ca.solve(J, -Phi)
     psi = 0.5 * ca.dot(Phi, Phi)
     slope = -2.0 * psi  # grad psi . d = Phi' J d = -|Phi|^2 for the Newton direction
-    phi_only = ca.Function("phi", [z, p, lb, ub], [Phi])
-    z_next = z
-    for j in reversed(range(steps)):  # the longest admissible step wins
-        t = 0.5 ** j
-        zt = z + t * d
-        Pt = phi_only(zt, p, lb, ub)
-        psit = 0.5 * ca.dot(Pt, Pt)
-        ok = ca.logic_and(psit <= psi + sigma * t * slope, psit == psit)  # psit == psit: not NaN
-        z_next = ca.if_else(ok, zt, z_next)
     opts = {"print_in": False, "print_out": False, "print_time": False}
-    step = ca.Function("newton_step", [z, p, lb, ub], [z_next], opts)
-    acc = step.mapaccum("newton_iterations", iterations)
+    phi_only = ca.Function("phi", [z, p, lb, ub], [Phi])
+
+    def merit(x):
+        Px = phi_only(x, p, lb, ub)
+        return 0.5 * ca.dot(Px, Px)
+
+    def armijo(psit, t):
+        return ca.logic_and(psit <= psi + sigma * t * slope, psit == psit)  # == : not NaN
+
+    # the full Newton step; the shorter steps are evaluated only when it is refused (a
+    # switch of the generated code: most iterations take the full step)
+    psi1 = merit(z + d)
+    full = ca.Function("newton_full", [z, p, lb, ub], [z + d, psi1, armijo(psi1, 1.0), d, psi],
+                       opts)
+    z1, s1, dS, s0 = ca.SX.sym("z1", n), ca.SX.sym("psi1"), ca.SX.sym("d", n), ca.SX.sym("psi")
+    take = ca.Function("newton_take", [z1, s1, z, dS, s0, p, lb, ub], [z1, s1], opts)
+    zb, sb = z, s0  # no admissible step: the iterate stays (and the iteration ends)
+    for j in reversed(range(1, steps)):  # the longest admissible step wins
+        t = 0.5 ** j
+        zt = z + t * dS
+        st = merit(zt)
+        ok = ca.logic_and(st <= s0 - sigma * t * 2.0 * s0, st == st)
+        zb, sb = ca.if_else(ok, zt, zb), ca.if_else(ok, st, sb)
+    back = ca.Function("newton_back", [z1, s1, z, dS, s0, p, lb, ub], [zb, sb], opts)
+    search = ca.Function.if_else("newton_search", take, back, opts)
+    # one iteration, and whether it ends the iteration: psi no longer decreasing (a root to
+    # round-off, or a stall) or below psi_stop; the rest are skipped by a switch
+    zM, psiM, doneM = ca.MX.sym("z", n), ca.MX.sym("psi"), ca.MX.sym("done")
+    pM, lbM, ubM, stopM = (ca.MX.sym("p", npar), ca.MX.sym("lb", n), ca.MX.sym("ub", n),
+                           ca.MX.sym("psi_stop"))
+    zt1, pt1, ok1, dM, p0 = full(zM, pM, lbM, ubM)
+    zn, pn = search(ok1, zt1, pt1, zM, dM, p0, pM, lbM, ubM)
+    ins = [zM, psiM, doneM, pM, lbM, ubM, stopM]
+    step = ca.Function("newton_step", ins, [zn, pn, ca.logic_or(pn >= psiM, pn <= stopM)],
+                       opts)
+    skip = ca.Function("newton_skip", ins, [zM, psiM, doneM], opts)
+    iterate = ca.Function.if_else("newton_iteration", skip, step, opts)
     zm, pm = ca.MX.sym("z0", n), ca.MX.sym("p", npar)
-    lbm, ubm = ca.MX.sym("lb", n), ca.MX.sym("ub", n)
-    traj = acc(zm, ca.repmat(pm, 1, iterations), ca.repmat(lbm, 1, iterations),
-               ca.repmat(ubm, 1, iterations))
-    zK = traj[:, iterations - 1]
-    PK = phi_only(zK, pm, lbm, ubm)
-    newton = ca.Function("lcp_basal_newton", [zm, pm, lbm, ubm], [zK, 0.5 * ca.dot(PK, PK)],
-                         opts)
-    gen = time.perf_counter() - t0
-    cc = compiler() if compile != "no" else None
-    if compile == "yes" and cc is None:
-        from ..errors import SolverUnavailable
-        raise SolverUnavailable("casadi_newton one_call='jit' needs a C compiler (cc or gcc "
-                                "on the path, or $CC); use one_call='vm' or 'off'")
-    if cc is None:
-        return OneCall(newton, False, gen, 0.0, False, iterations, steps)
-    t1 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator("lcp_basal_newton.c", {"with_header": False})
-        cg.add(newton)
-        cg.generate(tmp + os.sep)
-        src = Path(tmp, "lcp_basal_newton.c").read_bytes()
-        digest = hashlib.sha256(src + ca.__version__.encode()).hexdigest()[:24]
-        where = cache_dir()
-        so = where / f"newton_{digest}.so"
-        cached = so.exists()
-        if not cached:
-            where.mkdir(parents=True, exist_ok=True)
-            part = where / f".newton_{digest}.{os.getpid()}.so"
-            subprocess.run([cc, "-O1", "-shared", "-fPIC", "-o", str(part),
-                            str(Path(tmp, "lcp_basal_newton.c")), "-lm"], check=True,
-                           capture_output=True, timeout=600)
-            os.replace(part, so)  # atomic: a concurrent run sees a whole library or none
-        gen += time.perf_counter() - t1 if cached else 0.0
-    comp = 0.0 if cached else time.perf_counter() - t1
-    fun = ca.external("lcp_basal_newton", str(so))
-    return OneCall(fun, True, gen, comp, cached, iterations, steps)
+    lbm, ubm, stopm = ca.MX.sym("lb", n), ca.MX.sym("ub", n), ca.MX.sym("psi_stop")
+    Pm = phi_only(zm, pm, lbm, ubm)
+    zk = zm
+    psik = 0.5 * ca.dot(Pm, Pm)
+    dk = psik <= stopm
+    for _ in range(iterations):
+        zk, psik, dk = iterate(dk, zk, psik, dk, pm, lbm, ubm, stopm)
+    return ca.Function("lcp_basal_newton", [zm, pm, lbm, ubm, stopm], [zk, psik], opts)
+

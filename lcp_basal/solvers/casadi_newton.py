@@ -337,6 +337,11 @@ class CasadiNewton(Solver):
         t0 = time.perf_counter()
         view = mcp_view(problem)
         mcp = view.problem
+        if (self.one_call != "off" and mcp is problem and isinstance(mcp, ParametricMCP)
+                and self.merit == "fb" and self.jacobian in ("auto", "casadi")):
+            sol = self._one_call(mcp, self._start(problem, mcp, warm_start), session, t0)
+            if sol is not None:
+                return sol
         F, Jac, jac_source, unchecked = self._maps(mcp, session.store)
         lb, ub = mcp.lb, mcp.ub
         box = Box(lb, ub)
@@ -347,11 +352,6 @@ class CasadiNewton(Solver):
             _check_trace(mcp, F, z)
             unchecked["checked"] = True
         t1 = time.perf_counter()
-        if (self.one_call != "off" and mcp is problem and isinstance(mcp, ParametricMCP)
-                and self.merit == "fb" and self.jacobian in ("auto", "casadi")):
-            sol = self._one_call(mcp, z, session, t0, t1)
-            if sol is not None:
-                return sol
         counts = {"newton": 0, "levenberg_marquardt": 0, "gradient": 0, "evaluations": 0,
                   "full_steps": 0}
 
@@ -466,25 +466,28 @@ class CasadiNewton(Solver):
         return Solution(z=zz, status=status, message=message, iterations=it,
                         setup_time=t1 - t0, solve_time=time.perf_counter() - t1, info=info)
 
-    def _one_call(self, mcp, z0, session, t0, t1):
+    def _one_call(self, mcp, z0, session, t0):
         """The one-call path (``one_call`` setting): the Solution when its answer meets
         ``tol`` on the problem's verdict residual, else None (the Python iteration follows)."""
         from . import _casadi_onecall as onecall
         K, L = self.one_call_iterations, self.one_call_steps
         key = onecall.key_of(mcp, K, L) + (self.sigma, self.one_call)
         built = session.store.get(key)
+        t1 = time.perf_counter()
         if built is None:
             mode = {"auto": "auto", "jit": "yes", "vm": "no"}[self.one_call]
             built = onecall.build(mcp, iterations=K, steps=L, sigma=self.sigma, compile=mode)
             session.store[key] = built
             t1 = time.perf_counter()
         try:
-            z, psi = built(z0, mcp.p, mcp.lb, mcp.ub)
+            # stop once |Phi| is a thousandth of tol (the iteration's merit is in the
+            # problem's scaling of F, not the verdict's: the verdict below decides)
+            z, psi = built(z0, mcp.p, mcp.lb, mcp.ub, 0.5 * (1e-3 * self.tol) ** 2)
         except Exception:  # noqa: BLE001 - a failed call falls back to the Python iteration
             return None
         if not np.all(np.isfinite(z)):
             return None
-        nat = mcp.verdict_residuals(z, np.asarray(mcp.F(z), dtype=float)).scaled
+        nat = mcp.residuals(z).scaled  # the verdict's number (compiled for the moving grid)
         if not nat <= self.tol:
             return None
         info = {"merit": "fb", "jacobian": "casadi AD (one call)", "merit_value": psi,
