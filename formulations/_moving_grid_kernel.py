@@ -249,55 +249,80 @@ def residuals(P, K, vn, z, out):
     old = 0.0 if P[I_REST] != 0.0 else 1.0
     pw, pe, E, es = K[0], K[1], K[2], K[3]
     tiny = ROUNDOFF_ULPS * _EPS
-    eq = 0.0
-    scaled = 0.0
-    v_prev = 0.0
-    vi = U * z[0]
-    for i in range(N):
-        v_next = U * z[i + 1] if i < N - 1 else 0.0
-        if i == 0:
-            pw0 = pw[0]
-            lower = 0.0
-            diag = 1.0 + k * 2.0 * pw0 + 0.25 * A
-            upper = -k * 2.0 * pw0 - 0.25 * A
-        else:
-            pei = pe[i]
-            pwi = pw[i]
-            AE = A * E[i]
-            lower = -k * pei + AE
-            diag = 1.0 + k * (pei + pwi)
-            upper = -k * pwi - AE
+    # per row r_i = |(A v - b)_i| and its terms T_i = (|A||v| + |b|)_i: F_i = r_i/(diag_i U),
+    # the allowance tiny T_i/(diag_i U), so the scaled residual is max(r_i - tiny T_i, 0)/U;
+    # the interior rows in one branch-free loop (vectorised), a sum to catch NaN
+    # the surface row
+    pw0 = pw[0]
+    diag = 1.0 + k * 2.0 * pw0 + 0.25 * A
+    upper = -k * 2.0 * pw0 - 0.25 * A
+    rhs = (dts - wall2 * es[0]) + old * vn[0]
+    t0 = diag * (U * z[0])
+    t2 = upper * (U * z[1]) if N > 1 else 0.0
+    r = abs((t0 + t2) - rhs)
+    req = r / diag
+    rsc = r - tiny * (abs(t0) + abs(rhs) + abs(t2))
+    total = r
+    for i in range(1, N - 1):
+        pei = pe[i]
+        pwi = pw[i]
+        AE = A * E[i]
+        lower = -k * pei + AE
+        diag = 1.0 + k * (pei + pwi)
+        upper = -k * pwi - AE
         rhs = (dts - wall2 * es[i]) + old * vn[i]
-        t0 = diag * vi
-        t1 = lower * v_prev
-        t2 = upper * v_next
-        Av = t0 + t1 + t2
-        F = (Av - rhs) / diag / U
-        aF = abs(F)
-        if not aF <= inf:  # NaN
-            aF = inf
-        if aF > eq:
-            eq = aF
-        a = tiny * (abs(t0) + abs(rhs) + abs(t1) + abs(t2)) / (diag * U)
-        s = max(aF - a, 0.0) / (1.0 / diag)
-        if s > scaled:
-            scaled = s
-        v_prev = vi
-        vi = v_next
+        t0 = diag * (U * z[i])
+        t1 = lower * (U * z[i - 1])
+        t2 = upper * (U * z[i + 1])
+        r = abs(((t0 + t1) + t2) - rhs)
+        total += r
+        req = max(req, r / diag)
+        rsc = max(rsc, r - tiny * (((abs(t0) + abs(rhs)) + abs(t1)) + abs(t2)))
+    if N > 1:  # the basal neighbour (v_N = 0)
+        i = N - 1
+        pei = pe[i]
+        pwi = pw[i]
+        AE = A * E[i]
+        lower = -k * pei + AE
+        diag = 1.0 + k * (pei + pwi)
+        rhs = (dts - wall2 * es[i]) + old * vn[i]
+        t0 = diag * (U * z[i])
+        t1 = lower * (U * z[i - 1])
+        r = abs((t0 + t1) - rhs)
+        total += r
+        req = max(req, r / diag)
+        rsc = max(rsc, r - tiny * ((abs(t0) + abs(rhs)) + abs(t1)))
+    _residual_tail(P, K, vn, z[0], z[N - 1], z[N:], h, req, rsc, total, out)
+
+
+def _residual_tail(P, K, vn, z0, zl, zr, h, req, rsc, total, out):
+    """The end of :func:`residuals`: the momentum rows' maxima (``req``: max ``r_i/diag_i``,
+    ``rsc``: max ``r_i - tiny T_i``, ``total``: sum of ``r_i``, NaN if any is) and the pair
+    rows (``zr = z[N:]``; ``z0, zl = z[0], z[N-1]``), into ``out``."""
+    N = vn.size
+    n = N + zr.size
+    U, dt = P[I_U], P[I_DT]
+    inf = math.inf
+    free_rate = P[I_FREE] != 0.0
+    has_floor = P[I_FLOOR] != 0.0
+    eq = req / U
+    scaled = max(rsc, 0.0) / U
+    if not total < inf:
+        eq = inf
     nat = eq
     feas = 0.0
     comp = 0.0
     bad = not eq < inf
     # the pair rows
-    gb = shear(P, K, vn, U * z[N - 1], h)
+    gb = shear(P, K, vn, U * zl, h)
     ell = P[I_ELL]
     gm = gamma_max(P, h)
-    gam = gm if gm > 0.0 else max(abs(U * z[0]) / h, U / h)
+    gam = gm if gm > 0.0 else max(abs(U * z0) / h, U / h)
     ell_h = max(P[I_HN], h, P[I_HSC])
     rate_scale = ell_h / (dt * U)
     pair_scale = ell * gam / U
     for j in range(n - N):
-        zi = z[N + j]
+        zi = zr[j]
         if free_rate:
             F = -ell * gb / U
             lb, ub = P[I_LB], inf
@@ -305,7 +330,7 @@ def residuals(P, K, vn, z, out):
         elif j == 0:
             F = ell * (gm - gb) / U
             if has_floor:
-                F = F + z[N + 2]
+                F = F + zr[2]
             lb, ub = 0.0, inf
             sv, sm = rate_scale, pair_scale
         elif j == 1:
@@ -442,49 +467,501 @@ def absmax(v):
     return m
 
 
+def forward_many(P, idx, Kg, vnT, xe, cpT, dpT, store, vl):
+    """:func:`forward` for the columns ``idx`` at once (column ``j`` of the ``(N, Ka)`` arrays
+    is the step ``P[idx[j]]`` at ``h = xe[j]``), the columns innermost so that the compiler
+    runs them in SIMD lanes: the same operations as :func:`forward` in every lane, hence the
+    same numbers to the bit. ``v_{N-1}`` of column ``j`` goes to ``vl[j]``; the multipliers
+    are stored in ``cpT, dpT`` only with ``store`` (a search needs ``v_{N-1}`` alone, and not
+    storing keeps the sweep in the cache: only ``v^n`` streams from memory)."""
+    N, Ka = vnT.shape[0], idx.size
+    k = np.empty(Ka)
+    A = np.empty(Ka)
+    dts = np.empty(Ka)
+    wall2 = np.empty(Ka)
+    old = np.empty(Ka)
+    c = np.empty(Ka)
+    d = np.empty(Ka)
+    for j in range(Ka):
+        Pk = P[idx[j]]
+        k[j], A[j], dts[j], wall2[j] = _scalars(Pk, xe[j])
+        old[j] = 0.0 if Pk[I_REST] != 0.0 else 1.0
+    pw, pe, E, es = Kg[0], Kg[1], Kg[2], Kg[3]
+    pw0, es0 = pw[0], es[0]
+    for j in range(Ka):
+        diag = 1.0 + k[j] * 2.0 * pw0 + 0.25 * A[j]
+        upper = -k[j] * 2.0 * pw0 - 0.25 * A[j]
+        rhs = (dts[j] - wall2[j] * es0) + old[j] * vnT[0, j]
+        c[j] = upper / diag
+        d[j] = rhs / diag
+    if store:
+        for j in range(Ka):
+            cpT[0, j] = c[j]
+            dpT[0, j] = d[j]
+    for i in range(1, N):
+        pei, pwi, Ei, esi = pe[i], pw[i], E[i], es[i]
+        vrow = vnT[i]
+        for j in range(Ka):
+            AE = A[j] * Ei
+            lower = -k[j] * pei + AE
+            m = (1.0 + k[j] * (pei + pwi)) - lower * c[j]
+            c[j] = (-k[j] * pwi - AE) / m
+            d[j] = (((dts[j] - wall2[j] * esi) + old[j] * vrow[j]) - lower * d[j]) / m
+        if store:
+            cnow, dnow = cpT[i], dpT[i]
+            for j in range(Ka):
+                cnow[j] = c[j]
+                dnow[j] = d[j]
+    for j in range(Ka):
+        vl[j] = d[j]
+
+
+def back_many(cpT, dpT, scale, XT):
+    """:func:`back` in every column of the sweeps at once: ``XT[i, j] = v_i / scale[j]``
+    (the same operations per lane)."""
+    N, Ka = cpT.shape
+    v = np.empty(Ka)
+    for j in range(Ka):
+        v[j] = dpT[N - 1, j]
+        XT[N - 1, j] = v[j] / scale[j]
+    for i in range(N - 2, -1, -1):
+        cr, dr, xr = cpT[i], dpT[i], XT[i]
+        for j in range(Ka):
+            v[j] = dr[j] - cr[j] * v[j]
+            xr[j] = v[j] / scale[j]
+
+
+def profile_many(P, idx, Kg, vnT, ZT, hs, eta, uT, yT, cols, gbs, smax, q):
+    """:func:`profile` of the answers ``ZT[:, j]`` at ``hs[j]`` of the columns ``idx`` whose
+    ``cols[j]`` is true, into the columns ``idx[j]`` of ``uT, yT`` (the state, transposed) and
+    ``gbs, smax, q`` (the same operations per lane as :func:`profile`)."""
+    N, Ka = vnT.shape[0], idx.size
+    Uc = np.empty(Ka)
+    for j in range(Ka):
+        Uc[j] = P[idx[j], I_U]
+    for i in range(N):
+        ur, yr, zr, ei = uT[i], yT[i], ZT[i], eta[i]
+        for j in range(Ka):
+            if cols[j]:
+                k = idx[j]
+                ur[k] = Uc[j] * zr[j]
+                yr[k] = ei * hs[j]
+    for j in range(Ka):
+        if cols[j]:
+            k = idx[j]
+            uT[N, k] = 0.0
+            yT[N, k] = eta[N] * hs[j]
+            gbs[k] = shear(P[k], Kg, vnT[:, j], uT[N - 1, k], hs[j])
+    sm = np.full(Ka, -math.inf)
+    acc = np.zeros(Ka)
+    dy = np.empty(Ka)
+    for j in range(Ka):
+        dy[j] = hs[j] / N
+    for i in range(N):
+        ur, un = uT[i], uT[i + 1]
+        for j in range(Ka):
+            k = idx[j]
+            s_ = -(un[k] - ur[k]) / dy[j]
+            if s_ > sm[j]:
+                sm[j] = s_
+            acc[j] += 0.5 * (un[k] + ur[k])
+    for j in range(Ka):
+        if cols[j]:
+            k = idx[j]
+            smax[k] = max(sm[j], gbs[k])
+            q[k] = hs[j] * (acc[j] / N)
+
+
+def pack_column(P, Kg, vn, cpT, dpT, j, h, z):
+    """:func:`pack` from the sweep in column ``j`` of ``cpT, dpT``."""
+    N = vn.size
+    U, dt, hn = P[I_U], P[I_DT], P[I_HN]
+    v = dpT[N - 1, j]
+    z[N - 1] = v / U
+    for i in range(N - 2, -1, -1):
+        v = dpT[i, j] - cpT[i, j] * v
+        z[i] = v / U
+    if P[I_FREE] != 0.0:
+        z[N] = (h - hn) / dt / U
+        return
+    z[N] = max(h - hn, 0.0) / dt / U
+    z[N + 1] = max(hn - h, 0.0) / dt / U
+    if P[I_FLOOR] != 0.0:
+        phi = 0.0
+        if h >= P[I_H]:
+            gb = shear(P, Kg, vn, dpT[N - 1, j], h)
+            phi = max(-P[I_ELL] * (gamma_max(P, h) - gb), 0.0)
+        z[N + 2] = phi / U
+
+
+def residuals_many(P, idx, Kg, vnT, ZT, Zt, nz, out):
+    """:func:`residuals` of the answers of the columns ``idx`` (velocities ``ZT[:, j]``, rates
+    ``Zt[j, :nz[j] - N]``), into ``out[:, j]``: the momentum rows with the columns innermost
+    (SIMD lanes, each with the operations of :func:`residuals` in its order), then each
+    column's pair rows."""
+    N, Ka = vnT.shape[0], idx.size
+    inf = math.inf
+    tiny = ROUNDOFF_ULPS * _EPS
+    Uc = np.empty(Ka)
+    hc = np.empty(Ka)
+    k = np.empty(Ka)
+    A = np.empty(Ka)
+    dts = np.empty(Ka)
+    wall2 = np.empty(Ka)
+    old = np.empty(Ka)
+    req = np.empty(Ka)
+    rsc = np.empty(Ka)
+    tot = np.empty(Ka)
+    ok = np.ones(Ka, dtype=np.bool_)
+    for j in range(Ka):
+        for m in range(nz[j] - N):
+            if not math.isfinite(Zt[j, m]):
+                ok[j] = False
+    for i in range(N):
+        for j in range(Ka):
+            if not math.isfinite(ZT[i, j]):
+                ok[j] = False
+    for j in range(Ka):
+        Pk = P[idx[j]]
+        zt = Zt[j]
+        U, dt = Pk[I_U], Pk[I_DT]
+        rate = zt[0] if Pk[I_FREE] != 0.0 else zt[0] - zt[1]
+        h = max(Pk[I_HN] + dt * U * rate, Pk[I_HARR]) if ok[j] else Pk[I_HN]
+        Uc[j], hc[j] = U, h
+        k[j], A[j], dts[j], wall2[j] = _scalars(Pk, h)
+        old[j] = 0.0 if Pk[I_REST] != 0.0 else 1.0
+    pw, pe, E, es = Kg[0], Kg[1], Kg[2], Kg[3]
+    pw0 = pw[0]
+    for j in range(Ka):
+        U = Uc[j]
+        diag = 1.0 + k[j] * 2.0 * pw0 + 0.25 * A[j]
+        upper = -k[j] * 2.0 * pw0 - 0.25 * A[j]
+        rhs = (dts[j] - wall2[j] * es[0]) + old[j] * vnT[0, j]
+        t0 = diag * (U * ZT[0, j])
+        t2 = upper * (U * ZT[1, j]) if N > 1 else 0.0
+        r = abs((t0 + t2) - rhs)
+        req[j] = r / diag
+        rsc[j] = r - tiny * (abs(t0) + abs(rhs) + abs(t2))
+        tot[j] = r
+    for i in range(1, N - 1):
+        pei, pwi, Ei, esi = pe[i], pw[i], E[i], es[i]
+        zm, z0, zp, vrow = ZT[i - 1], ZT[i], ZT[i + 1], vnT[i]
+        for j in range(Ka):
+            U = Uc[j]
+            AE = A[j] * Ei
+            lower = -k[j] * pei + AE
+            diag = 1.0 + k[j] * (pei + pwi)
+            upper = -k[j] * pwi - AE
+            rhs = (dts[j] - wall2[j] * esi) + old[j] * vrow[j]
+            t0 = diag * (U * z0[j])
+            t1 = lower * (U * zm[j])
+            t2 = upper * (U * zp[j])
+            r = abs(((t0 + t1) + t2) - rhs)
+            tot[j] += r
+            req[j] = max(req[j], r / diag)
+            rsc[j] = max(rsc[j], r - tiny * (((abs(t0) + abs(rhs)) + abs(t1)) + abs(t2)))
+    if N > 1:
+        i = N - 1
+        pei, pwi, Ei, esi = pe[i], pw[i], E[i], es[i]
+        for j in range(Ka):
+            U = Uc[j]
+            AE = A[j] * Ei
+            lower = -k[j] * pei + AE
+            diag = 1.0 + k[j] * (pei + pwi)
+            rhs = (dts[j] - wall2[j] * esi) + old[j] * vnT[i, j]
+            t0 = diag * (U * ZT[i, j])
+            t1 = lower * (U * ZT[i - 1, j])
+            r = abs((t0 + t1) - rhs)
+            tot[j] += r
+            req[j] = max(req[j], r / diag)
+            rsc[j] = max(rsc[j], r - tiny * ((abs(t0) + abs(rhs)) + abs(t1)))
+    o = np.empty(5)
+    for j in range(Ka):
+        if not ok[j]:
+            for m in range(5):
+                out[m, j] = inf
+            continue
+        _residual_tail(P[idx[j]], Kg, vnT[:, j], ZT[0, j], ZT[N - 1, j], Zt[j, :nz[j] - N],
+                       hc[j], req[j], rsc[j], tot[j], o)
+        for m in range(5):
+            out[m, j] = o[m]
+
+
+# the states of a column's search in thickness_many
+_S_BYPASS, _S_FIRST, _S_NEXT, _S_FINAL, _S_DONE = 0, 1, 2, 3, 4
+
+
+def thickness_many(P, idx, Kg, vnT, guess, rtol, max_secant, roundoff, mode_tol, cpT, dpT,
+                   mode, hz, evals):
+    """:func:`thickness` for the columns ``idx`` in lock step: every round one
+    :func:`forward_many` at each column's next thickness, then each column's own decisions
+    (the bypass test, the secant steps and their rules, exactly as :func:`thickness` and
+    :func:`secant` make them, resumed round by round). A column that has finished keeps its
+    last thickness, so its sweep (recomputed, to the same bits) is the one its answer needs.
+    Results per column ``j``: ``mode[j]``,
+    ``hz[j]``, ``evals[j]``; the sweeps of the answers stay in ``cpT, dpT``."""
+    Ka = idx.size
+    N = vnT.shape[0]
+    xe = np.empty(Ka)
+    st = np.empty(Ka, dtype=np.int64)
+    ent = np.zeros(Ka, dtype=np.bool_)
+    x0 = np.empty(Ka)
+    f0 = np.empty(Ka)
+    x1 = np.empty(Ka)
+    f1 = np.empty(Ka)
+    far = np.empty(Ka)
+    bf = np.empty(Ka)
+    bx = np.empty(Ka)
+    it = np.zeros(Ka, dtype=np.int64)
+    lo = np.empty(Ka)
+    hi = np.empty(Ka)
+    rhn = np.empty(Ka)
+    vl = np.empty(Ka)
+    swept = np.zeros(Ka, dtype=np.bool_)  # cpT, dpT hold the column's answer
+    ones = np.ones(Ka)
+    V0 = np.empty((N, Ka))
+    for j in range(Ka):
+        xe[j] = P[idx[j], I_HN]
+        st[j] = _S_BYPASS
+        evals[j] = 0
+        mode[j] = UNDECIDED
+    active = Ka
+    rounds = 0
+    while active > 0:
+        # the first round (at h_n) is stored: a bypass is answered from it, and the bypass
+        # test needs v_0
+        forward_many(P, idx, Kg, vnT, xe, cpT, dpT, rounds == 0, vl)
+        if rounds == 0:
+            back_many(cpT, dpT, ones, V0)   # v_0 of the bypass test
+        rounds += 1
+        active = 0
+        for j in range(Ka):
+            if st[j] == _S_DONE:
+                continue
+            Pk = P[idx[j]]
+            vn = vnT[:, j]
+            h = xe[j]
+            gb = shear(Pk, Kg, vn, vl[j], h)
+            evals[j] += 1
+            code = -1  # -1: go on; 0: undecided; 1: answer swept; 2: answer to sweep
+            if st[j] == _S_FINAL:  # the re-sweep of an answer (counted, as in thickness)
+                st[j] = _S_DONE
+                continue
+            if st[j] == _S_BYPASS:
+                hn = h
+                has_floor = Pk[I_FLOOR] != 0.0
+                H = Pk[I_H] if has_floor else math.inf
+                gm = gamma_max(Pk, hn)
+                slack = mode_tol * max(gm, abs(V0[0, j]) / hn)
+                if hn >= H:
+                    if gb >= -slack:
+                        mode[j], hz[j], st[j] = FLOOR, hn, _S_DONE
+                        swept[j] = True
+                        continue
+                elif gb > gm + slack:
+                    ent[j] = True
+                elif not gb < -slack:
+                    mode[j], hz[j], st[j] = BYPASS, hn, _S_DONE
+                    swept[j] = True
+                    continue
+                if ent[j]:
+                    lo[j], hi[j], rhn[j] = hn, H, gb - gm
+                else:
+                    lo[j], hi[j], rhn[j] = Pk[I_HARR], hn, gb
+                g = guess[j]
+                r_hn = rhn[j]
+                if not (lo[j] < g < hi[j]) or not math.isfinite(g) or \
+                        not (r_hn != 0.0 and math.isfinite(r_hn)):
+                    mode[j], st[j] = UNDECIDED, _S_DONE
+                    continue
+                x0[j], f0[j], x1[j] = hn, r_hn, g
+                xe[j] = g
+                st[j] = _S_FIRST
+                active += 1
+                continue
+            # a secant evaluation at x1
+            r = gb - gamma_max(Pk, h) if ent[j] else gb
+            hn = Pk[I_HN]
+            r_hn = rhn[j]
+            if st[j] == _S_FIRST:
+                f1[j] = r
+                far[j] = x1[j] if r * r_hn < 0.0 else math.nan
+                bf[j], bx[j] = abs(r), x1[j]
+            else:
+                f1[j] = r
+                if r * r_hn < 0.0 and (math.isnan(far[j]) or abs(x1[j] - hn) < abs(far[j] - hn)):
+                    far[j] = x1[j]
+                if abs(x1[j] - x0[j]) <= roundoff * abs(x1[j]) and abs(r) > 0.5 * bf[j]:
+                    if math.isnan(far[j]):
+                        code = 0
+                    else:
+                        xb = bx[j]
+                        if abs(far[j] - hn) < abs(xb - hn):
+                            if abs(far[j] - xb) > 4.0 * roundoff * abs(xb):
+                                code = 0
+                            else:
+                                xb = far[j]
+                        if code != 0:
+                            code = 1 if xb == x1[j] else 2
+                            hz[j] = xb
+                if code == -1 and abs(r) < bf[j]:
+                    bf[j], bx[j] = abs(r), x1[j]
+            if code == -1 and it[j] >= max_secant:  # secant's loop has run out
+                code = 0
+            if code == -1:
+                # the top of the secant loop
+                it[j] += 1
+                xa, fa, xb1, fb = x0[j], f0[j], x1[j], f1[j]
+                if fb == 0.0:
+                    code, hz[j] = 1, xb1
+                elif fb == fa or not math.isfinite(fb):
+                    code = 0
+                else:
+                    x2 = xb1 - fb * (xb1 - xa) / (fb - fa)
+                    if not (lo[j] < x2 < hi[j]):
+                        code = 0
+                    else:
+                        slope = (fb - fa) / (xb1 - xa)
+                        if abs(x2 - xb1) <= 4.0 * rtol * abs(x2):
+                            if slope >= 0.0 or math.isnan(far[j]) or \
+                                    abs(far[j] - hn) < abs(xb1 - hn):
+                                code = 0
+                            else:
+                                code, hz[j] = 1, xb1
+                        else:
+                            x0[j], f0[j], x1[j] = xb1, fb, x2
+                            xe[j] = x2
+                            st[j] = _S_NEXT
+                            active += 1
+                            continue
+            if code == 0:
+                mode[j], st[j] = UNDECIDED, _S_DONE
+                continue
+            # an answer: thickness's post-processing
+            m = ENTRAIN if ent[j] else DETRAIN
+            hh = hz[j]
+            has_floor = Pk[I_FLOOR] != 0.0
+            H = Pk[I_H] if has_floor else math.inf
+            if ent[j] and has_floor and H - hh <= 1e-12 * H:
+                hh, code, m = H, 2, FLOOR
+            if hh < Pk[I_HARR]:
+                hh, code = Pk[I_HARR], 2
+            mode[j], hz[j] = m, hh
+            if code == 2:
+                xe[j] = hh
+                st[j] = _S_FINAL
+                active += 1
+            else:
+                st[j] = _S_DONE
+    # the answers found in the search: their sweeps once more, stored (the same numbers as
+    # the evaluation that found them; not an evaluation)
+    sel = np.flatnonzero(~swept & (mode != UNDECIDED))
+    if sel.size:
+        Kb = sel.size
+        vnT2 = np.empty((N, Kb))
+        xe2 = np.empty(Kb)
+        for b in range(Kb):
+            xe2[b] = xe[sel[b]]
+            for i in range(N):
+                vnT2[i, b] = vnT[i, sel[b]]
+        cp2 = np.empty((N, Kb))
+        dp2 = np.empty((N, Kb))
+        vl2 = np.empty(Kb)
+        forward_many(P, idx[sel], Kg, vnT2, xe2, cp2, dp2, True, vl2)
+        for b in range(Kb):
+            j = sel[b]
+            for i in range(N):
+                cpT[i, j] = cp2[i, b]
+                dpT[i, j] = dp2[i, b]
+
+
+#: Columns per block of :func:`batch_step`: the sweeps of a block (``v^n``, ``c'``, ``d'``:
+#: ``3 N B`` floats, 300 kB at N = 200) stay in the L2 cache; larger blocks stream them from
+#: memory (K = 1000 in one block: 4.2 floors per column-step against 1.2).
+BATCH_BLOCK = 64
+
 #: Outcomes of a column's step in :func:`batch_step`.
 B_SOLVED, B_PYTHON = 0, 1
 #: The per-column constants of :func:`batch_step` (columns of ``C``).
 BATCH_CONSTANTS = ("tan_phi_c", "tan_phi_e", "chi", "D", "wall", "H", "h_scale")
 
 
-def batch_step(C, tt, gp, dt, h, e, d, u, todo, Kg, eta, P, S, z, out, rtol, max_secant,
-               roundoff, mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, u_new,
-               y_new):
+def batch_step(C, tt, gp, dt, h, e, d, uT, todo, Kg, eta, P, rtol, max_secant, roundoff,
+               mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, uT_new, yT_new):
     """One step of ``K`` independent columns (:func:`lcp_basal.batch.simulate_batch`): for
     each column ``k`` with ``todo[k]``, exactly what one run's step does on the compiled
     route -- ``MovingGrid.pose`` (the guess, the arrest thickness, the step's numbers),
     ``enumeration``'s bypass test and secant search (:func:`thickness`), the core's residual
     check (:func:`residuals`; the verdict itself is applied by the caller), ``read``
     (``settle``, the mode label, the profile) -- with the same operations in the same order,
-    so the answers are the same to the bit.
+    so the answers are the same to the bit. The columns' states are held transposed
+    (``uT[:, k]``: the velocities of column ``k`` at the nodes) so that the sweeps, the
+    back-substitutions, the residual rows and the profiles run across the columns in SIMD
+    lanes (:func:`forward_many`, :func:`thickness_many`, :func:`back_many`,
+    :func:`residuals_many`, :func:`profile_many`).
 
     ``code[k]``: :data:`B_SOLVED` (an answer, its residuals in ``res``, ``comp``: the caller
     applies the core's verdict, :func:`lcp_basal.verdict.accepts`) or :data:`B_PYTHON` (the
     Python search must decide, or a start from rest: the caller takes that step the ordinary
-    way). The new state goes to ``h, e, d`` (in place), ``u_new``,
-    ``y_new``, ``mode`` (the codes of :func:`thickness`, 5 = rest), ``gbs``, ``smax``, ``q``.
+    way). The new state goes to ``h, e, d`` (in place), ``uT_new``, ``yT_new`` (the columns
+    answered), ``mode`` (the codes of :func:`thickness`, 5 = rest), ``gbs``, ``smax``, ``q``.
     """
-    K, N = u.shape[0], u.shape[1] - 1
+    K, N = uT.shape[1], uT.shape[0] - 1
+    # the columns with a layer (a start from rest takes the ordinary path), and their old
+    # velocities gathered row by row (memory order), with max |v| per column (absmax)
+    Ka = 0
     for k in range(K):
-        if not todo[k]:
-            continue
+        if todo[k]:
+            if h[k] > 0.0:
+                Ka += 1
+            else:
+                code[k] = B_PYTHON
+    idx = np.empty(Ka, dtype=np.int64)
+    j = 0
+    for k in range(K):
+        if todo[k] and h[k] > 0.0:
+            idx[j] = k
+            j += 1
+    # blocks of columns small enough for the sweeps to stay in the cache
+    for b0 in range(0, Ka, BATCH_BLOCK):
+        _batch_block(C, tt, gp, dt, h, e, d, uT, Kg, eta, P, rtol, max_secant, roundoff,
+                     mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, uT_new, yT_new,
+                     idx[b0:b0 + BATCH_BLOCK])
+
+
+def _batch_block(C, tt, gp, dt, h, e, d, uT, Kg, eta, P, rtol, max_secant, roundoff, mode_tol,
+                 tol, code, mode, evals, res, comp, gbs, smax, q, uT_new, yT_new, idx):
+    """:func:`batch_step` for the columns ``idx`` (one block)."""
+    K, N = uT.shape[1], uT.shape[0] - 1
+    Ka = idx.size
+    vnT = np.empty((N, Ka))
+    vmax = np.zeros(Ka)
+    vnan = np.zeros(Ka, dtype=np.bool_)
+    for i in range(N):
+        ur, vr = uT[i], vnT[i]
+        for j in range(Ka):
+            x = ur[idx[j]]
+            vr[j] = x
+            a = abs(x)
+            if a != a:
+                vnan[j] = True
+            elif a > vmax[j]:
+                vmax[j] = a
+    guesses = np.empty(K)
+    for j in range(Ka):
+        k = idx[j]
         hn = h[k]
-        if not hn > 0.0:
-            code[k] = B_PYTHON
-            continue
         tpc, tpe, chi, D, wall, H, h_scale = C[k, 0], C[k, 1], C[k, 2], C[k, 3], C[k, 4], \
             C[k, 5], C[k, 6]
         has_floor = not math.isnan(H)
-        vn = u[k, :N]
         # MovingGrid.pose / _thickness_guess
         change = dt * (e[k] - d[k])
         h_guess = hn + max(min(change, 0.25 * hn), -0.25 * hn)
         h_arrest = 1e-3 * min(D, chi * D, hn)
-        # MovingGridStep.__init__ and bind
+        # MovingGridStep.__init__ and bind (absmax: NaN if any velocity is)
         g = gp[k]
         G = g * (tt[k] - tpc)
-        U = max(absmax(vn), abs(G) * dt, g * (tpe - tpc) * dt)
+        U = max(math.nan if vnan[j] else vmax[j], abs(G) * dt, g * (tpe - tpc) * dt)
         if not (U > 0.0 and math.isfinite(U)):
             U = 1.0
         free_rate = tpe == tpc and not has_floor
@@ -509,20 +986,60 @@ def batch_step(C, tt, gp, dt, h, e, d, u, todo, Kg, eta, P, S, z, out, rtol, max
         Pk[I_FLOOR] = 1.0 if has_floor else 0.0
         Pk[I_LB] = -thin_max
         Pk[I_UB] = thin_max
-        n = N + (1 if free_rate else (2 if not has_floor else 3))
-        zk = z[:n]
-        m, hz, ev = thickness(Pk, Kg, vn, S, h_guess, rtol, max_secant, roundoff, mode_tol, zk)
-        evals[k] = ev
+        guesses[k] = h_guess
+        code[k] = B_SOLVED
+    cpT = np.empty((N, Ka))
+    dpT = np.empty((N, Ka))
+    ms = np.empty(Ka, dtype=np.int64)
+    hzs = np.empty(Ka)
+    evs = np.empty(Ka, dtype=np.int64)
+    gs = np.empty(Ka)
+    Us = np.empty(Ka)
+    for j in range(Ka):
+        gs[j] = guesses[idx[j]]
+        Us[j] = P[idx[j], I_U]
+    thickness_many(P, idx, Kg, vnT, gs, rtol, max_secant, roundoff, mode_tol, cpT, dpT, ms, hzs,
+                   evs)
+    # the answers: z = (v/U, rates) -- the velocities of every column in one back-substitution
+    ZT = np.empty((N, Ka))
+    back_many(cpT, dpT, Us, ZT)
+    Z = np.zeros((Ka, 3))
+    nz = np.full(Ka, N + 2)
+    for j in range(Ka):
+        k = idx[j]
+        Pk = P[k]
+        m, hz = ms[j], hzs[j]
+        evals[k] = evs[j]
         if m == UNDECIDED:
             code[k] = B_PYTHON
             continue
-        # the core's residual check of the answer (the verdict on it is the caller's)
-        residuals(Pk, Kg, vn, zk, out)
-        res[k] = out[4]
-        comp[k] = out[2]
+        free_rate = Pk[I_FREE] != 0.0
+        has_floor = Pk[I_FLOOR] != 0.0
+        nz[j] = N + (1 if free_rate else (2 if not has_floor else 3))
+        _pack_rates(Pk, Kg, vnT[:, j], dpT[N - 1, j], hz, Z[j])
+    # the core's residual check of every answer (the verdict on them is the caller's)
+    R = np.empty((5, Ka))
+    residuals_many(P, idx, Kg, vnT, ZT, Z, nz, R)
+    hs = np.zeros(Ka)
+    cols = np.zeros(Ka, dtype=np.bool_)
+    for j in range(Ka):
+        k = idx[j]
+        m = ms[j]
+        if m == UNDECIDED:
+            continue
+        Pk = P[k]
+        hn = h[k]
+        H, h_scale = C[k, 5], C[k, 6]
+        has_floor = not math.isnan(H)
+        free_rate = Pk[I_FREE] != 0.0
+        U = Pk[I_U]
+        h_arrest = Pk[I_HARR]
+        res[k] = R[4, j]
+        comp[k] = R[2, j]
         code[k] = B_SOLVED
         # MovingGrid._read_compiled: settle (exact), the label, the profile
-        hnew = hn + dt * U * z[N] if free_rate else hn + dt * U * (z[N] - z[N + 1])
+        zN = Z[j]
+        hnew = hn + dt * U * zN[0] if free_rate else hn + dt * U * (zN[0] - zN[1])
         ell_h = max(hn, hnew, h_scale)
         if has_floor and abs(hnew - H) <= max(tol, 1e-12) * ell_h:
             hnew = H
@@ -550,8 +1067,8 @@ def batch_step(C, tt, gp, dt, h, e, d, u, todo, Kg, eta, P, S, z, out, rtol, max
             d[k] = hn / dt
             h[k] = 0.0
             for i in range(N + 1):
-                u_new[k, i] = 0.0
-                y_new[k, i] = eta[i] * 0.0
+                uT_new[i, k] = 0.0
+                yT_new[i, k] = eta[i] * 0.0
             gbs[k] = 0.0
             smax[k] = 0.0
             q[k] = 0.0
@@ -560,10 +1077,25 @@ def batch_step(C, tt, gp, dt, h, e, d, u, todo, Kg, eta, P, S, z, out, rtol, max
         e[k] = max(hnew - hn, 0.0) / dt
         d[k] = max(hn - hnew, 0.0) / dt
         h[k] = hnew
-        gb, sm, qk = profile(Pk, Kg, vn, zk, hnew, eta, u_new[k], y_new[k])
-        gbs[k] = gb
-        smax[k] = max(sm, gb)
-        q[k] = qk
+        hs[j] = hnew
+        cols[j] = True
+    profile_many(P, idx, Kg, vnT, ZT, hs, eta, uT_new, yT_new, cols, gbs, smax, q)
+
+
+def _pack_rates(P, Kg, vn, vl, h, zt):
+    """The rates of :func:`pack` (``zt = z[N:]``), ``vl = v_{N-1}`` of the sweep at ``h``."""
+    U, dt, hn = P[I_U], P[I_DT], P[I_HN]
+    if P[I_FREE] != 0.0:
+        zt[0] = (h - hn) / dt / U
+        return
+    zt[0] = max(h - hn, 0.0) / dt / U
+    zt[1] = max(hn - h, 0.0) / dt / U
+    if P[I_FLOOR] != 0.0:
+        phi = 0.0
+        if h >= P[I_H]:
+            gb = shear(P, Kg, vn, vl, h)
+            phi = max(-P[I_ELL] * (gamma_max(P, h) - gb), 0.0)
+        zt[2] = phi / U
 
 
 #: the entry points (compiled) and the functions they call (registered as jitable)
@@ -571,7 +1103,8 @@ _FUNCTIONS = ("forward", "back", "shear", "reduced", "bypass", "secant", "residu
               "pack", "thickness", "profile", "absmax", "batch_step")
 _CALLED = ("_coefficients", "_scalars", "gamma_max", "forward", "back", "shear",
            "reduced", "bypass", "secant", "pack", "thickness", "residuals", "profile",
-           "absmax")
+           "absmax", "forward_many", "back_many", "pack_column", "thickness_many",
+           "_residual_tail", "residuals_many", "profile_many", "_pack_rates", "_batch_block")
 
 
 # ---------------------------------------------------------------------------------------------

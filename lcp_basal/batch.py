@@ -72,7 +72,11 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
     -------
     list of Result
         One per scene, as :func:`lcp_basal.simulate` would return it (``success`` False for a
-        column whose step failed).
+        column whose step failed). ``settings["batch"]`` has the batch's timing: ``steps``,
+        ``columns``, ``loop_seconds`` (the whole time loop, every column),
+        ``kernel_seconds`` (the compiled calls) and ``median_step_seconds`` (the median time
+        of one step of all the columns, bookkeeping included); a step's ``solve_time`` is its
+        call's time over the columns it stepped.
     """
     from lcp_basal_formulations import _moving_grid_kernel as mk
     from lcp_basal_formulations.moving_grid import MovingGrid, _kernel_grid, _nodes
@@ -123,8 +127,9 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
     h = np.array([s.h for s in states])
     e = np.array([s.e for s in states])
     d = np.array([s.d for s in states])
-    u = np.array([s.u for s in states])
-    y = np.array([s.y for s in states])
+    # the columns' profiles, transposed (column k is uT[:, k]): the kernels run across columns
+    uT = np.ascontiguousarray(np.array([s.u for s in states]).T)
+    yT = np.ascontiguousarray(np.array([s.y for s in states]).T)
     n_steps = times.size - 1
     # the recorded columns, one row per instant (the initial state first)
     rec_f = np.empty((n_steps + 1, K, 12))
@@ -141,17 +146,17 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
     profiles = [[Profile(s.t, s.h, np.array(s.y), np.array(s.u))] for s in states]
     Kg = _kernel_grid(N)
     P = np.zeros((K, mk.NP))
-    S = np.empty((3, N))
-    z = np.empty(N + 3)
-    out = np.empty(5)
     code = np.empty(K, dtype=np.int64)
     mode = np.zeros(K, dtype=np.int64)
     evals = np.zeros(K, dtype=np.int64)
     res, comp, gbs, smax, q = (np.zeros(K) for _ in range(5))
-    u_new, y_new = np.empty((K, N + 1)), np.empty((K, N + 1))
+    uT_new, yT_new = np.empty((N + 1, K)), np.empty((N + 1, K))
     alive = np.ones(K, dtype=bool)
     failed = [None] * K
-    warm = [None] * K             # the enumeration hints of each column (as FixedSteps keeps)
+    # the enumeration hints of each column (MovingGrid.warm_start: the last relative change of
+    # h, kept as FixedSteps keeps it: after every step that solved)
+    rel, has_hint = np.zeros(K), np.zeros(K, dtype=bool)
+    have_state = np.ones(K, dtype=bool)   # last_state[k] is the column's state
     columns = [None] * K           # (state, session) of a column taken the ordinary way
     tt, gp = np.empty(K), np.empty(K)
     tan_phi_e = C[:, 1].copy()
@@ -166,7 +171,11 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
     last_state = list(states)
     t_prev = float(times[0])
     last_saved = [0] * K
+    loop0 = time.perf_counter()
+    kernel_time = 0.0
+    step_times = np.empty(n_steps)
     for j in range(1, n_steps + 1):
+        s0 = time.perf_counter()
         t_new = float(times[j])
         step = t_new - t_prev
         t_mid = t_new - 0.5 * step
@@ -179,18 +188,24 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
         todo &= ~((h == 0.0) & ~(tt > tan_phi_e))
         h_old, e_old, d_old = h.copy(), e.copy(), d.copy()
         c0 = time.perf_counter()
-        k_ns.batch_step(C, tt, gp, step, h, e, d, u, todo, Kg, eta, P, S, z, out, solv.rtol,
+        k_ns.batch_step(C, tt, gp, step, h, e, d, uT, todo, Kg, eta, P, solv.rtol,
                         solv.max_secant, _roundoff(), solv.mode_tol, solv.tol, code, mode,
-                        evals, res, comp, gbs, smax, q, u_new, y_new)
-        wall = (time.perf_counter() - c0) / max(int(todo.sum()), 1)
+                        evals, res, comp, gbs, smax, q, uT_new, yT_new)
+        wall = time.perf_counter() - c0
+        kernel_time += wall
+        wall /= max(int(todo.sum()), 1)
         solved = accepts(res, solv.tol)
         # the columns the kernel answered and the core accepts: recorded as arrays
         done_k = todo & (code == mk.B_SOLVED) & solved
         if done_k.any():
-            u[done_k] = u_new[done_k]
-            y[done_k] = y_new[done_k]
+            if done_k.all():   # the new profiles are the state: swap the buffers
+                uT, uT_new = uT_new, uT
+                yT, yT_new = yT_new, yT
+            else:
+                uT[:, done_k] = uT_new[:, done_k]
+                yT[:, done_k] = yT_new[:, done_k]
             row = rec_f[j]
-            row[done_k] = np.stack((np.full(K, t_new), h, u[:, 0], q, gbs, smax, e, d, res,
+            row[done_k] = np.stack((np.full(K, t_new), h, uT[0], q, gbs, smax, e, d, res,
                                     comp, np.zeros(K), np.full(K, wall)), axis=1)[done_k]
             rec_m[j, done_k] = _MODE_ARRAY[mode[done_k]]
             rec_s[j, done_k] = "solved"
@@ -198,15 +213,15 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
             rec_i[j, done_k, 1] = 1
             if j in save_at:
                 for k in np.flatnonzero(done_k):
-                    profiles[k].append(Profile(t_new, float(h[k]), np.array(y[k]),
-                                               np.array(u[k])))
+                    profiles[k].append(Profile(t_new, float(h[k]), np.array(yT[:, k]),
+                                               np.array(uT[:, k])))
                     last_saved[k] = j
-            for k in np.flatnonzero(done_k):
-                last_state[k] = None
+            have_state[done_k] = False
+            # MovingGrid.warm_start's hint for the next solve (made a dict only where a
+            # column next takes the ordinary path)
             hint_k = done_k & (h > 0.0) & (h_old > 0.0)
-            rel = np.abs(h - h_old) / np.where(hint_k, h_old, 1.0)
-            for k in np.flatnonzero(done_k):
-                warm[k] = {"rel_change": float(rel[k])} if hint_k[k] else None
+            rel[done_k] = np.abs(h - h_old)[done_k] / np.where(hint_k, h_old, 1.0)[done_k]
+            has_hint[done_k] = hint_k[done_k]
         for k in np.flatnonzero(alive & ~done_k):
             if not todo[k]:  # Formulation.advance: the state at rest, moved to t_new
                 rec_f[j, k] = rec_f[j - 1, k]
@@ -214,7 +229,7 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                 rec_f[j, k, 8:] = (0.0, 0.0, 0.0, 0.0)
                 rec_m[j, k], rec_s[j, k] = "rest", "none"
                 rec_i[j, k] = (0, 0)
-                last_state[k] = None
+                have_state[k] = False
             elif code[k] == mk.B_SOLVED and not solved[k]:
                 # the core's verdict rejects the answer: the column stops at its last state
                 h[k], e[k], d[k] = h_old[k], e_old[k], d_old[k]
@@ -223,46 +238,47 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                              f"{res[k]:.3g} exceeds tol = {solv.tol:.3g}")
                 continue
             else:   # the ordinary path: pose, solve, judge, read (its own session)
-                state = _state_of(last_state[k], rec_f[j - 1, k], rec_m[j - 1, k], u[k],
-                                  y[k], h_old[k])
+                state = _state_of(last_state[k] if have_state[k] else None, rec_f[j - 1, k],
+                                  rec_m[j - 1, k], uT[:, k], yT[:, k], h_old[k])
+                hint = {"rel_change": float(rel[k])} if has_hint[k] else None
                 s, rec, diag = _ordinary(form, solv, scenes[k], state, t_new, step, columns,
-                                         k, warm[k])
+                                         k, hint)
                 if diag is not None:
                     alive[k] = False
                     failed[k] = (f"failed at t = {t_new:.6g} s: {diag['status_message']} "
                                  f"({diag['message']})")
                     continue
                 h[k], e[k], d[k] = s.h, s.e, s.d
-                u[k] = s.u
-                y[k] = s.y
+                uT[:, k] = s.u
+                yT[:, k] = s.y
                 rec_f[j, k] = (s.t, s.h, s.surface_velocity, s.discharge, s.basal_shear_rate,
                                s.max_shear_rate, s.e, s.d, rec[2], rec[3], rec[4], rec[5])
                 rec_m[j, k], rec_s[j, k] = s.mode, rec[0]
                 rec_i[j, k] = (rec[1], rec[6])
                 last_state[k] = s
+                have_state[k] = True
             if j in save_at:
-                profiles[k].append(Profile(t_new, float(h[k]), np.array(y[k]), np.array(u[k])))
+                profiles[k].append(Profile(t_new, float(h[k]), np.array(yT[:, k]),
+                                           np.array(uT[:, k])))
                 last_saved[k] = j
             if todo[k]:
                 # FixedSteps: the hints for the next solve, after every step that solved
-                warm[k] = _hints(h[k], h_old[k])
+                has_hint[k] = h[k] > 0.0 and h_old[k] > 0.0
+                rel[k] = abs(h[k] - h_old[k]) / h_old[k] if has_hint[k] else 0.0
         t_prev = t_new
+        step_times[j - 1] = time.perf_counter() - s0
+    timing = {"steps": n_steps, "columns": K, "loop_seconds": time.perf_counter() - loop0,
+              "kernel_seconds": kernel_time,
+              "median_step_seconds": float(np.median(step_times)) if n_steps else math.nan}
     return [_result(scenes[k], form, solv, rec_f[:, k], rec_i[:, k], rec_m[:, k],
-                    rec_s[:, k], profiles[k], failed[k], last_saved[k], u[k], y[k], h[k],
-                    t_end, dt, _done(rec_s[:, k]))
+                    rec_s[:, k], profiles[k], failed[k], last_saved[k], uT[:, k], yT[:, k], h[k],
+                    t_end, dt, _done(rec_s[:, k]), timing)
             for k in range(K)]
 
 
 def _roundoff():
     from .solvers.enumeration import _ROUNDOFF
     return _ROUNDOFF
-
-
-def _hints(h_new, h_prev):
-    """``MovingGrid.warm_start``'s hint for the next solve."""
-    if h_prev > 0.0 and h_new > 0.0:
-        return {"rel_change": abs(h_new - h_prev) / h_prev}
-    return None
 
 
 def _state_of(last, row, mode, u, y, h):
@@ -309,13 +325,13 @@ class _Columns:
 
 
 def _result(scene, form, solv, f, i, modes, statuses, profiles, failure, last_saved, u, y, h,
-            t_end, dt, done):
+            t_end, dt, done, timing):
     n = done + 1
     cols = _Columns(f[:n], i[:n], list(modes[:n]), list(statuses[:n]))
     if last_saved != done:
         profiles = profiles + [Profile(float(f[n - 1, 0]), float(h), np.array(y), np.array(u))]
     settings = {"t_end": t_end, "dt": dt, "formulation": repr(form), "solver": repr(solv),
-                "tol": solv.tol, "batch": True}
+                "tol": solv.tol, "batch": dict(timing)}
     ok = failure is None
     return memory_result(scene, form.name, solv.name, cols.buffer, profiles, success=ok,
                          message="completed" if ok else failure,
