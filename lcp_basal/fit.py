@@ -1005,8 +1005,10 @@ def plot_fit(fr: FitResult, path=None):
                     zorder=1)
         ax.plot(x, m0, "--", color="tab:blue", lw=1.2, label="start", zorder=2)
         ax.plot(x, m, "-", color="tab:red", lw=1.6, label="fit", zorder=3)
-        ax.set_ylabel(f"{LONG.get(name, name)} [{unit}]")
-        ax.set_title(LONG.get(name, name) if name in LONG else name, fontsize=10)
+        pretty = {"m^2/s": "m²/s", "1/s": "s⁻¹"}.get(unit, unit)
+        ax.set_ylabel(f"{LONG.get(name, 'velocity u')} [{pretty}]")
+        if name not in QUANTITIES:
+            ax.set_title(name, fontsize=10)
         axr.axhline(0.0, color="0.5", lw=0.8)
         axr.plot(x, (m - v) / sg, "o", ms=2.5, color="tab:red")
         axr.set_ylabel("(fit − data)/σ")
