@@ -220,7 +220,7 @@ def _fit_parser(sub) -> None:
     f.add_argument("--cells", type=int, default=None, help="cells across the layer")
     f.add_argument("--dt", type=float, default=None, help="time step [s]")
     f.add_argument("--t-end", type=float, default=None, help="duration [s] (default: the "
-                                                             "scene's)")
+                                                             "last observation time)")
     f.add_argument("--max-nfev", type=int, default=60, help="largest number of evaluations")
 
 

@@ -795,8 +795,8 @@ def fit(scene, observations, params, *, start=None, bounds=None, formulation="mo
     operator : {"experiment", "exact"}
         How the model is observed (module docstring); ``dz`` [m] is the experiment's bin.
     t_end, dt, cells : float, float, int, optional
-        Run settings (default: the scene's; ``t_end`` at least the last observation time;
-        fixed steps).
+        Run settings: ``t_end`` by default the last observation time (it may not be earlier);
+        ``dt`` and ``cells`` by default the scene's (fixed steps).
     rel_step : float
         Relative step of the finite differences.
     max_nfev : int
@@ -875,7 +875,11 @@ def fit(scene, observations, params, *, start=None, bounds=None, formulation="mo
         if not lo[j] <= x0[j] <= hi[j]:
             raise SettingError(f"the start {k} = {x0[j]} is outside its bounds "
                                f"[{lo[j]}, {hi[j]}]")
-    t_end = float(base.run.t_end if t_end is None else t_end)
+    # by default the runs end with the data (nothing later is compared)
+    t_end = float(obs.times[-1] if t_end is None else t_end)
+    if not t_end > 0:
+        raise SettingError(f"the run would end at t = {t_end} s; observations at t > 0 (or a "
+                           "t_end > 0) are needed")
     obs.check_times(t_end)
     save = [float(t) for t in obs.times if 0.0 < t <= t_end]
     settings = {"t_end": t_end, "dt": dt, "cells": cells, "save_times": save,
