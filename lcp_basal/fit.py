@@ -562,8 +562,9 @@ def _valid(base, key, value, others) -> str | None:
 
 
 def _default_bound(base, key, x0, others, factor):
-    """``x0 * factor`` or, where the scene refuses it, the value nearest to it that the scene
-    accepts (bisection towards ``x0``)."""
+    """``x0 * factor`` or, where the scene refuses it, the edge of what the scene accepts
+    (bisection towards ``x0``), moved a thousandth of the way back to ``x0`` (the edge itself,
+    e.g. ``tan_phi_e = tan_phi_c``, is a limit the scene refuses)."""
     target = x0 * factor
     if _valid(base, key, target, others) is None:
         return target
@@ -574,7 +575,7 @@ def _default_bound(base, key, x0, others, factor):
             ok = mid
         else:
             bad = mid
-    return ok + 1e-6 * (bad - ok) if ok != x0 else x0
+    return ok + 1e-3 * (x0 - ok)
 
 
 @dataclass
@@ -854,6 +855,10 @@ def fit(scene, observations, params, *, start=None, bounds=None, formulation="mo
         others = {kk: vv for kk, vv in others0.items() if kk != k}
         b = (bounds or {}).get(k)
         if b is None:
+            if x0[j] == 0.0:
+                raise SettingError(f"{k} starts at 0, so the default bounds (a factor 4 around "
+                                   f"the start) are empty; give bounds={{{k!r}: (lo, hi)}} "
+                                   f"(--bounds {k}=LO,HI) or a non-zero start")
             lo[j] = _default_bound(base, k, x0[j], others, 0.25)
             hi[j] = _default_bound(base, k, x0[j], others, 4.0)
         else:
