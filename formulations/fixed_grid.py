@@ -180,7 +180,8 @@ from lcp_basal.errors import SettingError
 from lcp_basal.formulation import Formulation, Repose, State
 from lcp_basal_formulations._fixed_grid_step import Column, FixedGridStep
 
-__all__ = ["FixedGrid", "FixedGridData", "reference_thickness", "OSQP_SETTINGS"]
+__all__ = ["FixedGrid", "FixedGridData", "reference_thickness", "OSQP_SETTINGS",
+           "OSQP_SETTINGS_FINE"]
 
 #: OSQP settings that suit these steps (:meth:`FixedGrid.solver_defaults`, also for
 #: ``simulate(..., solver="osqp", solver_options=OSQP_SETTINGS)``): moderate ADMM tolerances let
@@ -189,6 +190,20 @@ __all__ = ["FixedGrid", "FixedGridData", "reference_thickness", "OSQP_SETTINGS"]
 #: re-posed ones included, is judged against (see :meth:`FixedGrid.solver_defaults` for what
 #: these settings reach).
 OSQP_SETTINGS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "tol": 1e-6}
+
+#: OSQP settings for fine grids (issue 15; pass them as ``solver_options``): no Ruiz scaling
+#: and ``rho = 1``. The step is posed dimensionless already (kinetic diagonal 1, every KKT row
+#: in units of ``(g_perp h_ref)^(1/2)``); OSQP's equilibration cannot touch the viscous
+#: Laplacian's ``cond(P) ~ N^2`` and only shrinks the kinetic part against rho. Measured on
+#: columbia-decelerating (``benchmarks/osqp_fixed_grid_study.py``): median ADMM iterations per
+#: solve 1450 -> 425 at N = 200, 6025 -> 650 at N = 800, 13 700 -> 1750 at N = 2000 (growth
+#: N^0.98 -> N^0.68), every step solved; on the built-in scenes at cells = 50 (3 s) and 200
+#: (2 s) the same modes and every step solved, largest residual 2e-7. Not the default: the
+#: ADMM stops at a looser point of the same tolerance (a step's velocities agree with an
+#: independent CVXPY statement of the energy to 4e-7 instead of 1e-7 relative; both within the
+#: verdict's 1e-6), and tightening eps to 1e-8 brings back the stalls on steps that slide at
+#: the yield stress ("solved inaccurate").
+OSQP_SETTINGS_FINE = {"eps_abs": 1e-7, "eps_rel": 1e-7, "tol": 1e-6, "scaling": 0, "rho": 1.0}
 
 
 @dataclass(frozen=True)
@@ -283,7 +298,8 @@ class FixedGrid(Formulation):
         ``tol``, 1e-6) reaches at most 3e-8 on every built-in scene, ``casadi_newton`` (``tol``
         1e-9) 1e-9, and ``lemke`` (``tol`` 1e-9) 2e-16 on the steps it solves -- it
         ray-terminates on a floor-bound step of ``parez-fragile-start`` through pivot round-off
-        (no setting or exact rescaling of the step cures it reliably).
+        (no setting or exact rescaling of the step cures it reliably). On fine grids
+        :data:`OSQP_SETTINGS_FINE` takes 3-8 times fewer ADMM iterations (N >= 200).
         """
         return dict(OSQP_SETTINGS) if solver_name == "osqp" else {}
 

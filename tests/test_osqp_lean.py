@@ -180,3 +180,27 @@ def test_the_lag_check_on_the_compiled_sweep_equals_the_numpy_reference():
                 p.step.kernels = kernels
             assert fast == pytest.approx(slow, rel=1e-9, abs=1e-15)
     assert isinstance(compiled[0].step, MovingGridStep)
+
+
+def test_fine_grid_osqp_settings_take_fewer_admm_iterations_for_the_same_steps():
+    """fixed_grid's OSQP_SETTINGS_FINE (no Ruiz scaling, rho = 1) against its defaults at
+    N = 200 (issue 15): the same steps, every one solved, in fewer ADMM iterations (measured
+    1450 -> 425 per solve; benchmarks/osqp_fixed_grid_study.py)."""
+    from lcp_basal_formulations.fixed_grid import OSQP_SETTINGS, OSQP_SETTINGS_FINE
+    kw = dict(t_end=0.02, dt=0.005, cells=200, save_times=[], progress=False)
+    a = lcp_basal.simulate("columbia-decelerating", "fixed_grid", "osqp",
+                           solver_options=OSQP_SETTINGS, **kw)
+    b = lcp_basal.simulate("columbia-decelerating", "fixed_grid", "osqp",
+                           solver_options=OSQP_SETTINGS_FINE, **kw)
+    assert a.success and b.success and list(a.mode) == list(b.mode)
+    per = [np.median(r.iterations[1:] / np.maximum(r.solves[1:], 1)) for r in (a, b)]
+    assert per[1] < 0.5 * per[0]
+    np.testing.assert_allclose(b.h, a.h, rtol=1e-4)
+
+
+def test_osqp_adaptive_rho_settings_are_checked():
+    from lcp_basal.errors import SettingError
+    with pytest.raises(SettingError, match="adaptive_rho_tolerance = 0.5 must be >= 1"):
+        registry.solver("osqp", adaptive_rho_tolerance=0.5)
+    with pytest.raises(SettingError, match="adaptive_rho_interval = -1 must be an integer"):
+        registry.solver("osqp", adaptive_rho_interval=-1)

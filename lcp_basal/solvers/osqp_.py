@@ -218,6 +218,12 @@ class OSQP(Solver):
     rho, sigma, alpha : float
         ADMM parameters.
     adaptive_rho : bool
+    adaptive_rho_interval : int
+        ADMM iterations between rho updates (OSQP 1.x default 50; 0: OSQP's automatic choice
+        from the setup time, ``adaptive_rho_fraction``).
+    adaptive_rho_tolerance : float
+        Factor by which the estimated rho must differ from the current one to trigger an
+        update (and a refactorisation; OSQP's default 5).
     scaling : int
         Ruiz equilibration iterations.
     time_limit : float
@@ -243,6 +249,8 @@ class OSQP(Solver):
     sigma: float = 1e-6
     alpha: float = 1.6
     adaptive_rho: bool = True
+    adaptive_rho_interval: int = 50
+    adaptive_rho_tolerance: float = 5.0
     scaling: int = 10
     time_limit: float = 0.0
     reuse: bool = True
@@ -257,7 +265,11 @@ class OSQP(Solver):
                 raise SettingError(f"OSQP.{k} = {getattr(self, k)!r} must be >= 0")
         if not 0 < self.alpha < 2:
             raise SettingError(f"OSQP.alpha = {self.alpha!r} must be in (0, 2)")
-        for k, least in (("max_iter", 1), ("polish_refine_iter", 0), ("scaling", 0)):
+        if not self.adaptive_rho_tolerance >= 1.0:
+            raise SettingError(f"OSQP.adaptive_rho_tolerance = {self.adaptive_rho_tolerance!r} "
+                               "must be >= 1 (a ratio of rho values)")
+        for k, least in (("max_iter", 1), ("polish_refine_iter", 0), ("scaling", 0),
+                         ("adaptive_rho_interval", 0)):
             v = getattr(self, k)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= least):
                 raise SettingError(f"OSQP.{k} = {v!r} must be an integer >= {least}")
@@ -269,7 +281,9 @@ class OSQP(Solver):
                     max_iter=self.max_iter, polishing=self.polish,
                     polish_refine_iter=self.polish_refine_iter, warm_starting=self.warm_starting,
                     rho=self.rho, sigma=self.sigma, alpha=self.alpha,
-                    adaptive_rho=self.adaptive_rho, scaling=self.scaling,
+                    adaptive_rho=self.adaptive_rho,
+                    adaptive_rho_interval=self.adaptive_rho_interval,
+                    adaptive_rho_tolerance=self.adaptive_rho_tolerance, scaling=self.scaling,
                     time_limit=self.time_limit if self.time_limit > 0 else 1e10)
 
     def _solve(self, problem, warm_start, session) -> Solution:

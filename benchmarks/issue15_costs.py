@@ -1,0 +1,80 @@
+"""Per-step cost of the lean OSQP route and the one-call CasADi Newton (issue 15), through the
+benchmark's own runner (:func:`lcp_basal.bench.runner.run`: the gtsv floor measured in the same
+process right before each run, the step timed from ``pose`` to ``read``, the median over the
+steps posed to a solver).
+
+Run: ``python benchmarks/issue15_costs.py [--out DIR]`` (about 5 minutes). Prints one line per
+run and a markdown table of the medians over the benchmark's five cases (``default`` dt, N =
+200; the OSQP route also at N = 50, 1000, 10^4 on ``columbia``). The one-call runs are preceded
+by a warm-up run that compiles (or loads from the disk cache) the Newton function of every
+structure the cases use, so the table is the cost of a step, not of the compiler; the compile
+times are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+from lcp_basal.bench.cases import cases as all_cases
+from lcp_basal.bench.pairs import Spec
+from lcp_basal.bench.references import references
+from lcp_basal.bench.runner import run
+
+ONE_CALL = {"one_call": "jit"}
+SPECS = (
+    Spec("moving_grid_linear", "osqp", "default"),
+    Spec("moving_grid", "enumeration", "default"),
+    Spec("moving_grid", "casadi_newton", "default"),
+    Spec("moving_grid", "casadi_newton", "one_call=jit", None, dict(ONE_CALL), {}),
+    Spec("moving_grid", "casadi_newton", "one_call=vm", None, {"one_call": "vm"}, {}),
+)
+
+
+def main(out: Path, sizes=(50, 1000, 10_000)):
+    case_list = all_cases(False)
+    refs = references(case_list, False, cache=out / "references.json")
+    rows = []
+    for spec in SPECS:
+        if spec.solver_options.get("one_call"):
+            # compile (or load) every structure first: the table is the cost of a step
+            t0 = time.perf_counter()
+            for case in case_list:
+                run(spec, case, 200, case.dt0, refs[case.key], budget=120.0)
+            print(f"{spec.pair} {spec.settings}: warm-up (compile or load) "
+                  f"{time.perf_counter() - t0:.1f} s", flush=True)
+        ratios = {}
+        for case in case_list:
+            rec = run(spec, case, 200, case.dt0, refs[case.key], budget=120.0)
+            ratios[case.key] = rec.cost_ratio
+            print(f"{spec.pair} {spec.settings} {case.key}: {rec.cost_ratio:.1f} floors, ok "
+                  f"{rec.ok}, error {rec.error:.2g}, solve {rec.solve_ratio:.1f}, "
+                  f"iterations {rec.iterations_median:.0f} ({rec.message[:80]})", flush=True)
+        rows.append((spec, ratios))
+    scaling = []
+    columbia = next(c for c in case_list if c.key == "columbia")
+    for N in sizes:
+        rec = run(SPECS[0], columbia, N, columbia.dt0, refs["columbia"], budget=300.0)
+        scaling.append((N, rec.cost_ratio, rec.floor))
+        print(f"osqp route N = {N}: {rec.cost_ratio:.1f} floors (floor {rec.floor * 1e6:.3g} us)",
+              flush=True)
+    keys = [c.key for c in case_list]
+    print("\n| pair | settings | " + " | ".join(keys) + " | median |")
+    print("|---|---|" + "---|" * (len(keys) + 1))
+    for spec, ratios in rows:
+        vals = [ratios[k] for k in keys]
+        print(f"| {spec.pair} | {spec.settings} | " + " | ".join(f"{v:.1f}" for v in vals)
+              + f" | {statistics.median(vals):.1f} |")
+    print("\n| N | osqp route, floors | floor [us] |\n|---|---|---|")
+    for N, r, fl in scaling:
+        print(f"| {N} | {r:.1f} | {fl * 1e6:.3g} |")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="lcp-basal-issue15")
+    a = ap.parse_args()
+    Path(a.out).mkdir(parents=True, exist_ok=True)
+    main(Path(a.out))
