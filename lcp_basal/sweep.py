@@ -484,8 +484,8 @@ def _check_run(scene, settings):
 class _Plan:
     """The members of one sweep: values, scenes, keys and the tasks still to run."""
 
-    def __init__(self, base, keys, columns, members, mode, formulation, solver, form_repr, solver_repr,
-                 settings):
+    def __init__(self, base, keys, columns, members, mode, formulation, solver, form_repr,
+                 solver_repr, settings):
         self.base, self.keys, self.columns, self.mode = base, keys, columns, mode
         self.formulation, self.solver = formulation, solver
         self.form_repr, self.solver_repr = form_repr, solver_repr

@@ -9,19 +9,17 @@ of DESIGN.md section 2 where there is one, and that the files behave.
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import lcp_basal
 from lcp_basal.bench.cases import similarity_of, stopping_of
-from lcp_basal.errors import Interrupted, LcpBasalError, OutputError, SceneError, SettingError
+from lcp_basal.errors import LcpBasalError, OutputError, SceneError, SettingError
 from lcp_basal.result import Result
 from lcp_basal.scene import builtin_scene, scene_from_dict
 

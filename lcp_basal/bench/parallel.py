@@ -6,11 +6,11 @@
 
 The sweep is a regime map of ``trento-brittle-start`` (brittle bed, walls): ``theta`` 38-46 deg
 (8 values) times ``tan_phi_e`` 0.60-0.70 (5 values), every member flowing, each run 6 s of
-flow with ``dt = 0.5 ms`` on 100 cells (12 000 steps, about 0.6 s of one core), written to a
-fresh output directory as a user's sweep would be (``out=``). The speed-up is the ratio of the
-median wall times, 1 worker over 2; the members' own CPU times (timed inside each member) are
-reported too, so that a loaded machine shows as a higher member cost rather than as a lower
-speed-up only. The load average is read before and after each sweep: the machine is shared,
+flow with ``dt = 0.5 ms`` on 100 cells (12 000 steps on the compiled route of the moving grid,
+``kernel = "numba"``: about 0.6 s of one core), written to a fresh output directory as a user's
+sweep would be (``out=``). The speed-up is the ratio of the median wall times, 1 worker over 2;
+the members' own CPU times (timed inside each member) are reported too, so that a loaded
+machine shows as a higher member cost rather than as a lower speed-up only. The load average is read before and after each sweep: the machine is shared,
 and a ratio measured while others compute is a lower bound. The datasets of every worker
 count are checked to be identical (timings aside): parallel members are the same runs.
 
@@ -37,7 +37,11 @@ CASE = {
     "scene": "trento-brittle-start",
     "params": {"protocol.theta_deg": [float(v) for v in np.linspace(38.0, 46.0, 8)],
                "bed.tan_phi_e": [0.6, 0.625, 0.65, 0.675, 0.7]},
-    "settings": {"t_end": 6.0, "dt": 0.0005, "cells": 100},
+    # the compiled moving-grid route, asked for by name: where its kernels cannot compile, the
+    # members fail and are counted, instead of silently taking the numpy reference (about 16x
+    # slower), which would make two sweeps incomparable
+    "settings": {"t_end": 6.0, "dt": 0.0005, "cells": 100,
+                 "formulation_options": {"kernel": "numba"}},
 }
 
 
@@ -64,21 +68,23 @@ def measure(workers=(1, 2), repeats: int = 1, engine: str = "processes",
         for w in (order if r % 2 == 0 else order[::-1]):
             with tempfile.TemporaryDirectory(prefix="lcp_basal-parallel-") as tmp:
                 before = _load()
-                t0 = time.perf_counter()
+                c0, t0 = time.process_time(), time.perf_counter()
                 ds = sweep(case["scene"], case["params"], engine=engine, workers=w,
                            out=Path(tmp) / "sweep", progress=False, **case["settings"])
                 wall = time.perf_counter() - t0
+                parent = time.process_time() - c0   # this process: the engine's own cost
                 after = _load()
             rec = {"workers": w, "repeat": r, "wall_s": wall,
                    "members": int(ds.status.size),
                    "complete": int((ds.status.values == "complete").sum()),
-                   "member_cpu_s": float(ds.cpu_time.sum()),
+                   "member_cpu_s": float(ds.cpu_time.sum()), "parent_cpu_s": parent,
                    "load_before": before, "load_after": after}
             runs.append(rec)
             datasets.setdefault(w, ds.drop_vars(["cpu_time", "wall_time"]))
             if log is not None:
                 log(f"workers = {w}: {wall:.2f} s wall, members {rec['member_cpu_s']:.2f} s "
-                    f"CPU, {rec['complete']}/{rec['members']} complete, load average "
+                    f"CPU, parent {parent:.2f} s CPU, {rec['complete']}/{rec['members']} "
+                    "complete, load average "
                     f"{before:.2f} -> {after:.2f}")
     med = {w: statistics.median(x["wall_s"] for x in runs if x["workers"] == w)
            for w in workers}
