@@ -307,3 +307,24 @@ def test_result_open_of_a_failed_run_is_not_a_success(tmp_path):
     assert not res.success
     back = Result.open(res.path)
     assert back.success is False and back.outcome.startswith("failed")
+
+
+def test_cli_sweep_zip_and_its_refusals(tmp_path, capsys):
+    from lcp_basal.cli import main
+    out = tmp_path / "sw"
+    args = ["sweep", "parez-stop", "--param", "floor.H=5.0,9.6", "--param",
+            "initial.theta_deg=16,17", "--zip", "--engine", "serial", "--t-end", "4",
+            "--dt", "0.1", "--cells", "20", "--no-progress", "--out", str(out)]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "2 members (2 member)" in text and "2 complete; 2 computed now" in text
+    with xr.open_dataset(out / "sweep.nc", engine="h5netcdf") as ds:
+        assert ds.h_final.dims == ("member",)
+        assert list(ds["initial.theta_deg"].values) == [16, 17]
+    for bad, match in ((["--param", "bed.tan_phi_x=1"], "unknown sweep parameter 'bed.tan_phi_x'"),
+                       (["--param", "floor.H=5", "--param", "floor.H=6"], "given twice"),
+                       (["--param", "floor.H"], "must be KEY=V1,V2")):
+        assert main(["sweep", "parez-stop", *bad, "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err
+        assert match in err and err.count("\n") == 1
+    assert not (tmp_path / "x").exists()
