@@ -78,7 +78,7 @@ class Workspace:
 # ---------------------------------------------------------------------------------------------
 # the kernels (plain Python bodies, compiled by numba; the Python path uses the numpy reference)
 def _coefficients(P, h):
-    c = P[I_VISC] / h ** 1.5
+    c = P[I_VISC] / (h * math.sqrt(h))  # h^(3/2) without pow (a few times per sweep)
     a = 0.0 if P[I_REST] != 0.0 else (h - P[I_HN]) / (P[I_DT] * h)
     return c, a
 
@@ -539,8 +539,17 @@ def profile_many(P, idx, Kg, vnT, ZT, hs, eta, uT, yT, cols, gbs, smax, q):
     Uc = np.empty(Ka)
     for j in range(Ka):
         Uc[j] = P[idx[j], I_U]
+    k0 = idx[0] if Ka else 0
+    dense = Ka > 0 and idx[Ka - 1] - k0 == Ka - 1   # consecutive columns (the usual block)
+    for j in range(Ka):
+        dense = dense and cols[j]
     for i in range(N):
         ur, yr, zr, ei = uT[i], yT[i], ZT[i], eta[i]
+        if dense:  # contiguous stores (vectorised)
+            for j in range(Ka):
+                ur[k0 + j] = Uc[j] * zr[j]
+                yr[k0 + j] = ei * hs[j]
+            continue
         for j in range(Ka):
             if cols[j]:
                 k = idx[j]
@@ -937,10 +946,12 @@ def _batch_block(C, tt, gp, dt, h, e, d, uT, Kg, eta, P, rtol, max_secant, round
     vnT = np.empty((N, Ka))
     vmax = np.zeros(Ka)
     vnan = np.zeros(Ka, dtype=np.bool_)
+    k0 = idx[0] if Ka else 0
+    step = 1 if Ka > 0 and idx[Ka - 1] - k0 == Ka - 1 else 0  # consecutive columns
     for i in range(N):
         ur, vr = uT[i], vnT[i]
         for j in range(Ka):
-            x = ur[idx[j]]
+            x = ur[k0 + j] if step else ur[idx[j]]
             vr[j] = x
             a = abs(x)
             if a != a:
