@@ -123,6 +123,7 @@ from scipy.linalg import lapack
 from lcp_basal.errors import ConvergenceError, ProblemDataError, SettingError, ValidityWarning
 from lcp_basal.formulation import Request, State
 from lcp_basal.problems import QP, Residuals
+from lcp_basal_formulations import _lagged_kernel
 from lcp_basal_formulations.moving_grid import MovingGrid, MovingGridStep, _classify, settle
 
 __all__ = ["MovingGridLinear", "MovingGridLinearStep", "LagRecord", "LAG_ERROR_MAX",
@@ -201,25 +202,26 @@ class MovingGridLinearStep(QP):
         self.step = nl = nonlinear
         hn, dt, de = nl.h_n, nl.dt, nl.deta
         self.h_n, self.dt, self.H = hn, dt, nl.H
-        N = nl.N
-        lower, diag, upper, b0 = nl._system(hn)  # a = 0 at h = h^n
         v_n = nl.v_n
-        rhs = np.empty((2, N)).T  # Fortran order: what gtsv takes without a copy
-        rhs[:, 0] = b0
-        b1 = rhs[:, 1]
-        b1[0] = dt * (v_n[1] - v_n[0]) / (4.0 * hn)
-        b1[1:N - 1] = dt * nl.eta[1:N - 1] * (v_n[2:] - v_n[:N - 2]) / (2.0 * de * hn)
-        b1[N - 1] = dt * nl.eta[N - 1] * (0.0 - v_n[N - 2]) / (2.0 * de * hn)
-        _, _, _, x, info = lapack.dgtsv(lower[1:], diag, upper[:-1], rhs, overwrite_b=True)
-        if info != 0:  # pragma: no cover
-            raise np.linalg.LinAlgError(f"gtsv failed (info = {info})")
-        self.v0, self.v1 = x[:, 0], x[:, 1]
+        condensed = None
+        if getattr(nl, "kernels", None) is not None:
+            # moving_grid's compiled route: the condensation in one compiled pass
+            # (formulations._lagged_kernel; None without numba)
+            kern, P, K, vn, _ = nl.bind()
+            condensed = _lagged_kernel.condense(P, K, vn)
+        if condensed is not None:
+            self.v0, self.v1 = condensed
+            g0 = kern.shear(P, K, vn, self.v0[-1], hn)
+            g01 = kern.shear(P, K, vn, self.v0[-1] + self.v1[-1], hn)
+        else:
+            self.v0, self.v1 = self._condense(nl)
+            g0 = nl.basal_shear_rate(self.v0, hn)
+            g01 = nl.basal_shear_rate(self.v0 + self.v1, hn)
         c, _ = nl._coefficients(hn)
         self.t_v = 1.0 / c
         w = 1.0 - 0.25 * de
-        self.g0 = g0 = float(nl.basal_shear_rate(self.v0, hn))
-        self.g1 = float(nl.basal_shear_rate(self.v0 + self.v1, hn) - g0
-                        - w * v_n[-1] / (2.0 * c * hn ** 2))
+        self.g0 = g0 = float(g0)
+        self.g1 = float(g01 - g0 - w * v_n[-1] / (2.0 * c * hn ** 2))
         self.gmax = gmax = float(nl.gamma_max(hn))
         self.ell = ell = nl.ell
         self.k = k = -ell * self.g1
@@ -248,6 +250,25 @@ class MovingGridLinearStep(QP):
         self._kkt = self._layout = None
         self.osqp_Px = np.array([p, -p, p])
         self.osqp_Ax = _A_CSC_DATA
+
+    @staticmethod
+    def _condense(nl) -> tuple[np.ndarray, np.ndarray]:
+        """``(v0, v1)`` by numpy and LAPACK (the reference of the compiled
+        :func:`~lcp_basal_formulations._lagged_kernel.condense`): the momentum rows at
+        ``h^n`` (``a = 0``) with the right-hand sides ``b0`` and ``b1`` in one ``gtsv``."""
+        hn, dt, de, N = nl.h_n, nl.dt, nl.deta, nl.N
+        lower, diag, upper, b0 = nl._system(hn)  # a = 0 at h = h^n
+        v_n = nl.v_n
+        rhs = np.empty((2, N)).T  # Fortran order: what gtsv takes without a copy
+        rhs[:, 0] = b0
+        b1 = rhs[:, 1]
+        b1[0] = dt * (v_n[1] - v_n[0]) / (4.0 * hn)
+        b1[1:N - 1] = dt * nl.eta[1:N - 1] * (v_n[2:] - v_n[:N - 2]) / (2.0 * de * hn)
+        b1[N - 1] = dt * nl.eta[N - 1] * (0.0 - v_n[N - 2]) / (2.0 * de * hn)
+        _, _, _, x, info = lapack.dgtsv(lower[1:], diag, upper[:-1], rhs, overwrite_b=True)
+        if info != 0:  # pragma: no cover
+            raise np.linalg.LinAlgError(f"gtsv failed (info = {info})")
+        return x[:, 0], x[:, 1]
 
     def osqp_csc(self):
         """``(triu(P), A)`` as scipy CSC matrices in the pattern of ``osqp_Px, osqp_Ax``

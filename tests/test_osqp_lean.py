@@ -204,3 +204,27 @@ def test_osqp_adaptive_rho_settings_are_checked():
         registry.solver("osqp", adaptive_rho_tolerance=0.5)
     with pytest.raises(SettingError, match="adaptive_rho_interval = -1 must be an integer"):
         registry.solver("osqp", adaptive_rho_interval=-1)
+
+
+def test_the_compiled_condensation_equals_the_numpy_reference():
+    """v0, v1 (and so the QP) from formulations._lagged_kernel against the numpy/LAPACK
+    reference path of MovingGridLinearStep, at the states of real runs (walls, floor,
+    brittle and fragile beds)."""
+    from lcp_basal_formulations import _lagged_kernel
+    steps = [p for name in SCENES for p in _steps(name, cells=48)]
+    compiled = [p for p in steps if getattr(p.step, "kernels", None) is not None]
+    if not compiled or _lagged_kernel.KERNEL.get("auto")[1] != "numba":
+        pytest.skip("numba is not installed: only the numpy reference runs")
+    for p in compiled:
+        v0, v1 = MovingGridLinearStep._condense(p.step)
+        scale = np.abs(v0).max() + np.abs(v1).max() * abs(p.rate_scale)
+        np.testing.assert_allclose(p.v0, v0, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(p.v1, v1, rtol=0, atol=1e-12 * np.abs(v1).max())
+        ref = MovingGridLinearStep.__new__(MovingGridLinearStep)
+        kernels, p.step.kernels = p.step.kernels, None
+        try:
+            ref.__init__(p.step)
+        finally:
+            p.step.kernels = kernels
+        np.testing.assert_allclose(p.q, ref.q, rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(p.P, ref.P, rtol=1e-10, atol=1e-13)
