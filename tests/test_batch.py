@@ -76,3 +76,12 @@ def test_scenes_on_different_time_grids_are_refused():
 def test_the_batch_needs_the_compiled_kernels():
     with pytest.raises(SettingError, match="kernel = 'python'.*simulate\\(\\) per scene"):
         simulate_batch(["columbia-decelerating"], kernel="python")
+
+
+def test_the_benchmark_section_measures_the_batch():
+    """lcp_basal.bench.compiled's batch rows on a tiny batch (a smoke test: no timing is
+    asserted, only that the measurement is made and is a positive multiple of the floor)."""
+    from lcp_basal.bench import compiled
+    (row,) = compiled.batch_rows(quick=True, Ks=(3,), Ns=(16,))
+    assert row["ok"] and row["K"] == 3 and row["N"] == 16
+    assert row["cost"] > 0 and row["kernel_only"] > 0 and row["whole_call"] >= row["kernel_only"]

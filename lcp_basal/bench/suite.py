@@ -26,6 +26,9 @@ drift over the run says how much the machine's load moved); then the files:
 ``generic*.csv``       the generic LCP solvers and their installed peers (quantecon,
                        qpsolvers) on Siconos, Murty and random instances
                        (:mod:`lcp_basal.bench.generic`): per run, and per solver
+``compiled.csv``       the compiled exact route against the numpy reference (cost per
+                       step, N = 200 to 1e5, breakdown) and simulate_batch per column-step
+                       (:mod:`lcp_basal.bench.compiled`, issue 15)
 ``report.md``          all the tables, with the machine and the date
 ``wp_<case>.png``      work-precision diagram per case
 ``profiles.png``       Dolan--More performance profiles, ``scaling.png`` cost versus N
@@ -78,7 +81,7 @@ FULL = {"run_budget": 60.0, "pair_budgets": {"level": 90.0, "cost": 60.0, "warm"
         "repeats": 3, "scaling_budget": 30.0, "max_step": 2.0}
 #: The parts of a run, in order.
 SWEEPS = ("level", "cost", "warm", "path", "adaptive", "scaling", "breakdown", "prediction",
-          "generic")
+          "generic", "compiled")
 TAUS = np.logspace(0, 3, 61)
 #: Pairs whose step time is split up in quick mode (all of them in a full run).
 QUICK_BREAKDOWN = (("moving_grid", "enumeration"), ("moving_grid_linear", "osqp"))
@@ -188,6 +191,10 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
     if "generic" in sweeps:
         from . import generic
         generic_rows, generic_summary = generic.run(quick, progress=progress)
+    compiled_rows = []
+    if "compiled" in sweeps:   # issue 15: the compiled exact route and batched columns
+        from . import compiled
+        compiled_rows = compiled.run(quick, progress=progress)
     say("breakdown done")
     floors1 = {N: floor_mod.measure_floor(N) for N in sizes}
     keys = [c.key for c in case_list]
@@ -212,6 +219,7 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
         "prediction_breakdown": pred["breakdown"],
         "generic": generic_rows,
         "generic_summary": generic_summary,
+        "compiled": compiled_rows,
     }
     sc_rows, slopes = tables.scaling_table(sc_recs, sc_notes, floor_s)
     summary["scaling"] = sc_rows
@@ -223,7 +231,7 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
     _write_steps(out / "steps.npz", all_recs)
     for name in ("floors", "costs", "warm", "profiles", "scaling", "work_precision",
                  "adaptive", "targets", "breakdown", "prediction_agreement",
-                 "prediction_breakdown", "generic", "generic_summary"):
+                 "prediction_breakdown", "generic", "generic_summary", "compiled"):
         tables.write_csv(out / f"{name}.csv", summary[name])
     figs = {}
     if {"path", "level", "adaptive"} & set(sweeps):
