@@ -106,8 +106,19 @@ lagged step. The setting ``on_invalid`` decides what a violation does: ``"warn"`
 ``"ignore"`` (no check, no cost). The run's record (warned, violations counted) travels in
 ``State.data`` (:class:`LagRecord`), so "once per run" holds however many runs share a
 formulation instance. The check costs one momentum solve and a basal shear rate per step that
-changes ``h``: about 3 gtsv floors (13 us at N = 200, 100 us at N = 2000), under 1 % of a step at
-N = 200 and about 4 % at N = 2000 (measured on Trento, where every step entrains).
+changes ``h``: about 3 gtsv floors with numpy (13 us at N = 200, 100 us at N = 2000), 0.8 on
+moving_grid's compiled route (the forward sweep alone gives ``v_{N-1}``, all ``gamma_b``
+needs).
+
+Cost of a step
+--------------
+On moving_grid's compiled route (numba installed) a step is posed in about 5 gtsv floors at
+N = 200: moving_grid's step data, the condensation in one compiled pass
+(:mod:`lcp_basal_formulations._lagged_kernel`; the numpy/LAPACK path is the reference), and
+the QP as dense 2 x 2 data valid by construction (no scipy.sparse, no re-checks), with its
+fixed OSQP pattern and its KKT residuals in closed form (:class:`MovingGridLinearStep`); with
+the lean OSQP route (:mod:`lcp_basal.solvers.osqp_`) the whole step is about 19 floors of CPU
+(``benchmarks/README.md``, issue 15).
 """
 
 from __future__ import annotations
