@@ -93,3 +93,19 @@ def test_one_call_setting_is_checked():
         registry.solver("casadi_newton", one_call="yes")
     with pytest.raises(SettingError, match="one_call_iterations = 0 must be a positive"):
         registry.solver("casadi_newton", one_call_iterations=0)
+
+
+def test_a_build_that_fails_is_warned_once_and_the_python_iteration_solves(monkeypatch):
+    form, states = _states("trento-brittle-start", steps=3)
+    scene, state, t = states[-1]
+
+    def broken(*a, **k):
+        raise OSError("compiler exploded")
+
+    monkeypatch.setattr(onecall, "build", broken)
+    solver = registry.solver("casadi_newton", one_call="auto")
+    session = solver.prepare()
+    with pytest.warns(RuntimeWarning, match="could not build the Newton function.*exploded"):
+        a = solver.solve(form.pose(scene, state, t + 0.01, 0.01), None, session)
+    b = solver.solve(form.pose(scene, state, t + 0.01, 0.01), None, session)  # no new warning
+    assert a.status.ok and b.status.ok and not a.info.get("one_call")

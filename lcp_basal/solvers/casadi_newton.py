@@ -476,9 +476,21 @@ class CasadiNewton(Solver):
         t1 = time.perf_counter()
         if built is None:
             mode = {"auto": "auto", "jit": "yes", "vm": "no"}[self.one_call]
-            built = onecall.build(mcp, iterations=K, steps=L, sigma=self.sigma, compile=mode)
+            try:
+                built = onecall.build(mcp, iterations=K, steps=L, sigma=self.sigma,
+                                      compile=mode)
+            except SolverUnavailable:
+                raise  # one_call="jit" without a compiler: the user asked for it
+            except Exception as exc:  # noqa: BLE001 - a trace or compile that fails: say so
+                # once per session and structure, then the Python iteration
+                warnings.warn(f"casadi_newton one_call could not build the Newton function "
+                              f"for this structure ({type(exc).__name__}: {exc}); the Python "
+                              "iteration solves these steps", RuntimeWarning, stacklevel=4)
+                built = False
             session.store[key] = built
             t1 = time.perf_counter()
+        if built is False:
+            return None
         try:
             # stop once |Phi| is a thousandth of tol (the iteration's merit is in the
             # problem's scaling of F, not the verdict's: the verdict below decides)
