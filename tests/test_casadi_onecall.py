@@ -109,3 +109,25 @@ def test_a_build_that_fails_is_warned_once_and_the_python_iteration_solves(monke
         a = solver.solve(form.pose(scene, state, t + 0.01, 0.01), None, session)
     b = solver.solve(form.pose(scene, state, t + 0.01, 0.01), None, session)  # no new warning
     assert a.status.ok and b.status.ok and not a.info.get("one_call")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_one_call_at_random_states_equals_the_python_iteration_and_enumeration(seed):
+    """Random states: a run's profile scaled by 0.5-1.5 with smooth noise, its thickness by
+    0.8-1.2 (every step mode can come out: entrain, detrain, bypass)."""
+    from dataclasses import replace
+    rng = np.random.default_rng(seed)
+    form, states = _states("trento-brittle-start", steps=6)
+    one, py = registry.solver("casadi_newton", one_call="vm"), registry.solver("casadi_newton")
+    enum = registry.solver("enumeration")
+    s1 = one.prepare()
+    for scene, state, t in states[2:]:
+        u = state.u * rng.uniform(0.5, 1.5)
+        u[:-1] *= 1.0 + 0.1 * np.sin(np.linspace(0, rng.uniform(1, 6), u.size - 1))
+        st = replace(state, u=u, h=state.h * rng.uniform(0.8, 1.2))
+        posed = form.pose(scene, st, t + 0.01, 0.01)
+        a, b, c = one.solve(posed, None, s1), py.solve(posed), enum.solve(posed)
+        assert a.status.ok and b.status.ok and c.status.ok
+        ha, hb, hc = (posed.unpack(x.z)[1] for x in (a, b, c))
+        scale = max(posed.h_n, hc, posed.h_scale)
+        assert abs(ha - hc) <= 1e-8 * scale and abs(ha - hb) <= 1e-8 * scale
