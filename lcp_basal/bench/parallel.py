@@ -62,7 +62,7 @@ def measure(workers=(1, 2), repeats: int = 1, engine: str = "processes",
         fewest workers over that of the most), ``identical`` (the datasets agree).
     """
     from lcp_basal.sweep import sweep
-    runs, datasets = [], {}
+    runs, datasets = [], []
     order = list(workers)
     for r in range(repeats):
         for w in (order if r % 2 == 0 else order[::-1]):
@@ -80,7 +80,7 @@ def measure(workers=(1, 2), repeats: int = 1, engine: str = "processes",
                    "member_cpu_s": float(ds.cpu_time.sum()), "parent_cpu_s": parent,
                    "load_before": before, "load_after": after}
             runs.append(rec)
-            datasets.setdefault(w, ds.drop_vars(["cpu_time", "wall_time"]))
+            datasets.append(ds.drop_vars(["cpu_time", "wall_time"]))
             if log is not None:
                 log(f"workers = {w}: {wall:.2f} s wall, members {rec['member_cpu_s']:.2f} s "
                     f"CPU, parent {parent:.2f} s CPU, {rec['complete']}/{rec['members']} "
@@ -88,11 +88,14 @@ def measure(workers=(1, 2), repeats: int = 1, engine: str = "processes",
                     f"{before:.2f} -> {after:.2f}")
     med = {w: statistics.median(x["wall_s"] for x in runs if x["workers"] == w)
            for w in workers}
-    first = datasets[workers[0]]
-    identical = all(first.identical(d) for d in datasets.values())
+    first = datasets[0]
+    differ = sorted({name for d in datasets for name in first.data_vars
+                     if not first[name].identical(d[name])})
+    identical = not differ
     return {"case": case, "engine": engine, "cpus": len(os.sched_getaffinity(0)),
             "runs": runs, "median_wall": med,
-            "speedup": med[min(workers)] / med[max(workers)], "identical": identical}
+            "speedup": med[min(workers)] / med[max(workers)], "identical": identical,
+            "differ": differ}
 
 
 def main(argv=None) -> int:
@@ -106,7 +109,7 @@ def main(argv=None) -> int:
     print(f"40-member sweep, {args.engine}: median wall "
           + ", ".join(f"{w} worker(s) {t:.2f} s" for w, t in res["median_wall"].items())
           + f"; speed-up {res['speedup']:.2f}x on {res['cpus']} CPUs; datasets identical: "
-          f"{res['identical']}")
+          f"{res['identical']}" + (f" (differ: {res['differ']})" if res["differ"] else ""))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1, default=str), encoding="utf-8")
     return 0
