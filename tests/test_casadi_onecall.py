@@ -131,3 +131,13 @@ def test_one_call_at_random_states_equals_the_python_iteration_and_enumeration(s
         ha, hb, hc = (posed.unpack(x.z)[1] for x in (a, b, c))
         scale = max(posed.h_n, hc, posed.h_scale)
         assert abs(ha - hc) <= 1e-8 * scale and abs(ha - hb) <= 1e-8 * scale
+
+
+def test_identical_one_call_runs_are_bit_identical():
+    kw = dict(t_end=0.05, dt=0.01, cells=N, save_times=[], progress=False,
+              solver_options={"one_call": "auto"})
+    a = lcp_basal.simulate("trento-brittle-start", "moving_grid", "casadi_newton", **kw)
+    lcp_basal.simulate("columbia-decelerating", "moving_grid", "casadi_newton", **kw)
+    b = lcp_basal.simulate("trento-brittle-start", "moving_grid", "casadi_newton", **kw)
+    np.testing.assert_array_equal(a.h, b.h)
+    np.testing.assert_array_equal(a.surface_velocity, b.surface_velocity)
