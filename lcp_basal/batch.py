@@ -41,6 +41,7 @@ __all__ = ["simulate_batch"]
 #: mode names by the codes of the batch kernel
 _MODE_NAMES = (None, "bypass", "floor", "entrain", "detrain", "rest")
 _MODE_ARRAY = np.array(_MODE_NAMES, dtype=object)
+_MODE_ARRAY.flags.writeable = False
 
 
 def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = None,

@@ -198,3 +198,21 @@ def test_round_off_stagnation_keeps_a_point_past_the_sign_change():
     near = 0.9 * (1 + band)                                    # far nearer h_n, in the band
     assert enum_mod._stagnated(hn, 0.9, near) == near
     assert enum_mod._stagnated(hn, 0.9, 0.95) is None          # far nearer h_n, outside it
+
+
+#: The compiled code of the kernel module, per process (numba, the compiled namespace, how it
+#: was obtained, why it could not be): code caches holding nothing of a problem or a run.
+KERNEL_CODE_CACHES = {"_NUMBA", "_STATS", "_BROKEN", "_COMPILED"}
+
+
+def test_no_module_state_in_the_kernel_module_and_the_batch():
+    """The rule of tests/test_sessions.py for the solvers, applied to the kernel module and
+    simulate_batch: no module-level mutable state but the listed code caches (the buffers of
+    a run live in its session or its batch call)."""
+    import pathlib
+    from test_sessions import _module_level_mutables
+    import lcp_basal.batch as batch
+    found = [n for n in _module_level_mutables(pathlib.Path(K.__file__))
+             if n not in KERNEL_CODE_CACHES]
+    found += _module_level_mutables(pathlib.Path(batch.__file__))
+    assert not found, found
