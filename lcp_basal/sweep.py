@@ -95,6 +95,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -107,7 +108,7 @@ __all__ = ["sweep", "member_key", "member_result", "floor_time", "derive", "pars
 ENGINES = ("processes", "dask", "serial")
 
 #: name -> (units, long_name) of the per-member variables of a sweep's dataset.
-QUANTITIES = {
+QUANTITIES = MappingProxyType({
     "h_final": ("m", "flow thickness at the end of the run"),
     "h_max": ("m", "largest flow thickness of the run"),
     "surface_velocity_final": ("m s-1", "surface velocity at the end of the run"),
@@ -124,14 +125,15 @@ QUANTITIES = {
     "member_key": ("", "hash of the member's scene and settings: its directory in members/"),
     "cpu_time": ("s", "CPU time of the member, measured inside it"),
     "wall_time": ("s", "wall time of the member, measured inside it"),
-}
+})
 _FLOATS = ("h_final", "h_max", "surface_velocity_final", "max_surface_velocity", "t_floor",
            "t_d", "t_a", "cpu_time", "wall_time")
 
 #: Units of a swept parameter, by its last path component.
-_PARAM_UNITS = {"theta_deg": "degree", "tan_phi_c": "1", "tan_phi_e": "1", "tan_phi_p": "1",
-                "chi": "1", "D": "m", "W": "m", "mu_w": "1", "H": "m", "h": "m", "t": "s",
-                "ramp": "s", "t_end": "s", "dt": "s", "cells": "1", "g": "m s-2"}
+_PARAM_UNITS = MappingProxyType({
+    "theta_deg": "degree", "tan_phi_c": "1", "tan_phi_e": "1", "tan_phi_p": "1", "chi": "1",
+    "D": "m", "W": "m", "mu_w": "1", "H": "m", "h": "m", "t": "s", "ramp": "s", "t_end": "s",
+    "dt": "s", "cells": "1", "g": "m s-2"})
 
 #: The settings of simulate() a sweep passes on to every member.
 _SETTINGS = ("t_end", "dt", "cells", "save_times", "rtol", "atol", "max_steps",
@@ -143,7 +145,7 @@ _DATASET = "sweep.nc"
 _JOURNAL = "journal.log"
 _LOCK = ".sweep.lock"
 _MEMBER_JSON = "member.json"
-_OURS = {_MEMBERS, _SPEC, _DATASET, _JOURNAL, _LOCK, "regime_map.png"}
+_OURS = frozenset({_MEMBERS, _SPEC, _DATASET, _JOURNAL, _LOCK, "regime_map.png"})
 _PATH = re.compile(r"^(?:g|(grains|bed|walls|floor|initial|run)\.(\w+)|protocol\.theta_deg|"
                    r"protocol\.schedule\[(\d+)\]\.(t|theta_deg|ramp))$")
 
