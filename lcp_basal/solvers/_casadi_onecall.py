@@ -4,40 +4,45 @@ Function, compiled to C when a compiler is there (issue 15).
 What the Function computes
 --------------------------
 For a :class:`~lcp_basal.problems.ParametricMCP` ``lb <= z <= ub ⊥ F(z, p)`` (its ``F_p``
-traced once with SX symbols) the Function ``newton(z0, p, lb, ub) -> (z, psi)`` runs ``K``
-iterations of the semismooth Newton method of :mod:`lcp_basal.solvers.casadi_newton` with
-Fischer--Burmeister and Billups' box extension (the same ``Phi``, the same element
-``diag(Da) + diag(Db) F'`` of the generalized Jacobian, the kink element ``1 - 1/sqrt(2)``):
+traced once with SX symbols) the Function ``newton(z0, p, lb, ub, psi_stop) -> (z, psi)`` runs
+at most ``K`` iterations of the semismooth Newton method of
+:mod:`lcp_basal.solvers.casadi_newton` with Fischer--Burmeister and Billups' box extension (the
+same ``Phi``, the same element ``diag(Da) + diag(Db) F'`` of the generalized Jacobian, the kink
+element ``1 - 1/sqrt(2)``):
 
 * the direction solves ``J d = -Phi`` by a block elimination written in SX when ``J`` is a
-  tridiagonal block bordered by ``m`` rows and columns (the moving grid's momentum rows and its
-  rates): a Thomas sweep with ``m + 1`` right-hand sides, an ``m x m`` Schur complement, a
-  back-substitution -- ``O(N)`` operations where CasADi's symbolic sparse QR of the same
-  ``J`` makes 380 000 (N = 200); any other pattern takes CasADi's ``solve``;
-* an Armijo search over the fixed step lengths ``1, 1/2, ..., 2^-(L-1)`` on
-  ``psi = 1/2 ||Phi||^2`` takes the longest that decreases enough, or none (the iterate stays);
-* at a root ``d = 0``, so the remaining iterations keep it: ``K`` is an upper bound, not a cost
-  to tune per step;
+  tridiagonal block bordered by ``m <= 4`` rows and columns (the moving grid's momentum rows
+  and its rates): a Thomas sweep with ``m + 1`` right-hand sides, an ``m x m`` Schur
+  complement, a back-substitution -- ``O(N)`` operations (about 19 000 instructions with the
+  Jacobian at N = 200) where CasADi's symbolic sparse QR of the same ``J`` makes 380 000; any
+  other pattern takes CasADi's ``solve``;
+* an Armijo search on ``psi = 1/2 ||Phi||^2``: the full step first, and only when it is
+  refused (a switch of the generated code) the lengths ``1/2, ..., 2^-(L-1)``, the longest
+  that decreases enough winning, or none (the iterate stays);
+* an iteration that leaves ``psi`` no lower (a root to round-off, or a stall), or below
+  ``psi_stop``, ends the iteration: the remaining ones are skipped by a switch, so ``K`` is an
+  upper bound, not a cost (3-4 iterations from the moving grid's starting point);
 * ``psi`` at the returned point is the Function's residual output.
 
-The iterations are one SX step Function accumulated ``K`` times (``mapaccum``), so the code
-(and the compile time) is that of one iteration. The solver judges nothing from ``psi``: it
-computes the problem's verdict residual once, and falls back to the Python iteration of
-:mod:`lcp_basal.solvers.casadi_newton` (with its watchdog, LM and gradient directions and the
-problem's restarts) when the one call did not reach ``tol``; the core's verdict then judges as
-for every solver.
+The iteration is one Function called ``K`` times, so the code (and the compile time) is that of
+one iteration. The solver judges nothing from ``psi``: it computes the problem's verdict
+residual once, and falls back to the Python iteration of :mod:`lcp_basal.solvers.casadi_newton`
+(with its watchdog, LM and gradient directions and the problem's restarts) when the one call
+did not reach ``tol``; the core's verdict then judges as for every solver.
 
 Compilation and its cache
 -------------------------
 With a C compiler (``cc`` on the path, or ``$CC``) the Function is generated as C
-(:class:`casadi.CodeGenerator`), compiled once into a shared library, and called through
-:mod:`ctypes` on numpy buffers the run owns (:class:`_Direct`: a ``casadi.Function`` call
-converts its inputs and outputs to DM, 100-130 us at N = 200, most of a step), with
-:func:`casadi.external` as the fallback. The library is cached on disk under ``$LCP_BASAL_CACHE`` (default
-``~/.cache/lcp_basal/casadi``), named by a hash of the generated source, so later runs and
-processes load it in milliseconds; :func:`build` reports the generation and compile times.
-Without a compiler the same Function runs in CasADi's virtual machine. Nothing here is module
-state: the loaded Function lives in the caller's session store.
+(:class:`casadi.CodeGenerator`), compiled once (``-O1``: 5.8-6.5 s at N = 200, about 1 s at
+N = 16) into a shared library, and called through :mod:`ctypes` on numpy buffers the run owns
+(:class:`_Direct`; a ``casadi.Function`` call converts its inputs and outputs to DM, 100-130 us
+at N = 200, more than the iteration), with :func:`casadi.external` as the fallback. The library
+is cached on disk under ``$LCP_BASAL_CACHE/casadi`` (default ``~/.cache/lcp_basal/casadi``),
+named by a hash of the structure's key, CasADi's version and the sources of the module that
+writes ``F`` and of this one (:func:`_library_key`), so later runs and processes load it in
+milliseconds without tracing; :func:`build` reports the generation and compile times. Without
+a compiler the same Function runs in CasADi's virtual machine. Nothing here is module state:
+the loaded Function and its buffers live in the caller's session store.
 """
 
 from __future__ import annotations
