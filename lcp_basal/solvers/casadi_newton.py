@@ -75,6 +75,16 @@ per structure and run) or per plain MCP ``(F, n, 0)``. Each entry records whethe
 checked against the numpy ``F`` (once, at its first use: a trace that lost the symbols is
 refused). The module keeps no mutable state: a solve without a session traces afresh and keeps
 nothing, and a session is discarded by the core after any solve that is not SOLVED.
+
+One call per step
+-----------------
+With ``one_call`` (off by default) a :class:`~lcp_basal.problems.ParametricMCP` is first solved
+by one call of a CasADi Function holding the whole iteration (FB merit, Armijo search over
+halved steps, the moving grid's bordered tridiagonal Jacobian eliminated in SX), compiled to C
+and cached on disk when a compiler is there (:mod:`lcp_basal.solvers._casadi_onecall`); its
+answer is kept when the problem's verdict residual meets ``tol``, and otherwise this module's
+iteration runs from the usual start. At N = 200 the call costs 35-48 us (about 8 gtsv floors)
+against 2-4 ms for the iteration below (``benchmarks/README.md``, issue 15).
 """
 
 from __future__ import annotations
