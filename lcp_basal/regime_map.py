@@ -103,6 +103,8 @@ def plot_regime_map(ds, path, *, x: str | None = None, y: str | None = None) -> 
     if y is None and len(dims) == 2:
         y = next(d for d in dims if d != x)
     doc = json.loads(ds.attrs["scene_json"])
+    h = ds.h_final.values[ds.status.values == "complete"]
+    unit = (1e3, "mm") if h.size and np.nanmax(h) < 1.0 else (1.0, "m")
     plt = pyplot()
     two = y is not None
     with plt.rc_context(STYLE):
@@ -112,12 +114,13 @@ def plot_regime_map(ds, path, *, x: str | None = None, y: str | None = None) -> 
         fig.get_layout_engine().set(wspace=0.12)
         axes = axes[0]
         if two:
-            _map_panel(fig, axes[0], ds, doc, x, y)
+            _map_panel(fig, axes[0], ds, doc, x, y, unit)
             panel_label(axes[0], "a")
-        _lines_panel(axes[-1], ds, doc, x, y)
+        _lines_panel(axes[-1], ds, doc, x, y, unit)
         if two:
             panel_label(axes[1], "b")
-        fig.suptitle(f"{ds.attrs.get('scene', '')}: regime map ({ds.attrs.get('formulation')}/"
+        sep = " " if two else "\n"
+        fig.suptitle(f"{ds.attrs.get('scene', '')}: regime map{sep}({ds.attrs.get('formulation')}/"
                      f"{ds.attrs.get('solver')}, t_end = {_t_end(ds, doc):g} s)", fontsize=9)
         return save(fig, path)
 
@@ -135,13 +138,14 @@ def _edges(v):
     return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
 
 
-def _map_panel(fig, ax, ds, doc, x, y):
+def _map_panel(fig, ax, ds, doc, x, y, unit):
+    scale, name = unit
     from matplotlib.colors import Normalize
     from matplotlib.ticker import MaxNLocator
     h = ds.h_final.transpose(y, x)
     ok = ds.status.transpose(y, x).values == "complete"
     xs, ys = np.asarray(ds[x].values, float), np.asarray(ds[y].values, float)
-    hm = np.where(ok, h.values, np.nan) * 1e3    # mm
+    hm = np.where(ok, h.values, np.nan) * scale
     vmax = np.nanmax(hm) if np.any(np.isfinite(hm)) else 1.0
     levels = MaxNLocator(6).tick_values(0.0, vmax)
     norm = Normalize(0.0, levels[-1])
@@ -152,12 +156,12 @@ def _map_panel(fig, ax, ds, doc, x, y):
         ax.pcolor(_edges(xs), _edges(ys), bad, hatch="///", cmap="Greys", vmin=0, vmax=4,
                   edgecolor="0.6", linewidth=0.0)
     cb = fig.colorbar(mesh, ax=ax, ticks=levels, pad=0.02)
-    cb.set_label(r"final $h$ (mm)")
+    cb.set_label(f"final $h$ ({name})")
     # the entrainment locus at the colour levels: where the colours should sit at steady state
     fx = np.linspace(_edges(xs)[0], _edges(xs)[-1], 81)
     fy = np.linspace(_edges(ys)[0], _edges(ys)[-1], 81)
     he = np.array([[loci_of(doc, {x: float(a), y: float(b)}, signed=True)[0] for a in fx]
-                   for b in fy]) * 1e3
+                   for b in fy]) * scale
     # no contours over members that did not run: mask by the nearest member
     near = ok[np.abs(fy[:, None] - ys[None, :]).argmin(axis=1)][:, np.abs(
         fx[:, None] - xs[None, :]).argmin(axis=1)]
@@ -186,7 +190,7 @@ def _map_panel(fig, ax, ds, doc, x, y):
     if np.any(~ok):
         handles.append(Patch(facecolor="0.85", edgecolor="0.6", hatch="///",
                              label="ill-posed / failed"))
-    handles += [Line2D([], [], color="0.3", lw=0.7, label=r"$h_e$ contours (mm)"),
+    handles += [Line2D([], [], color="0.3", lw=0.7, label=f"$h_e$ contours ({name})"),
                 Line2D([], [], color="0.3", lw=1.0, ls="--",
                        label=r"$\tan\theta = \tan\phi_e$")]
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3,
@@ -197,7 +201,8 @@ def _map_panel(fig, ax, ds, doc, x, y):
     ax.set_ylim(_edges(ys)[0], _edges(ys)[-1])
 
 
-def _lines_panel(ax, ds, doc, x, y):
+def _lines_panel(ax, ds, doc, x, y, unit):
+    scale, name = unit
     from matplotlib import colormaps
     from matplotlib.lines import Line2D
     xs = np.asarray(ds[x].values, float)
@@ -206,18 +211,19 @@ def _lines_panel(ax, ds, doc, x, y):
     cmap = colormaps["plasma"]
     # h_c does not depend on the bed: one black line then; else one per value, in its colour
     shared_hc = y is None or y.startswith("bed.")
-    hc_drawn = False
+    hc_drawn = he_drawn = False
     for n, b in enumerate(groups):
         sel = ds if b is None else ds.sel({y: b})
         ok = sel.status.values == "complete"
         if not np.any(ok):
             continue
         colour = "tab:blue" if b is None else cmap(0.08 + 0.8 * n / max(len(groups) - 1, 1))
-        ax.plot(xs[ok], sel.h_final.values[ok] * 1e3, "o", color=colour, ms=3.6, mec="none",
+        ax.plot(xs[ok], sel.h_final.values[ok] * scale, "o", color=colour, ms=3.6, mec="none",
                 zorder=3)
         vals = [{x: float(a)} if b is None else {x: float(a), y: float(b)} for a in fx]
-        lo = np.array([loci_of(doc, v) for v in vals]) * 1e3
+        lo = np.array([loci_of(doc, v) for v in vals]) * scale
         if np.any(np.isfinite(lo[:, 0])):
+            he_drawn = True
             ax.plot(fx, lo[:, 0], "--", color=colour, lw=0.9)
             if b is not None:
                 ax.annotate(f"{b:g}", (fx[-1], lo[-1, 0]), xytext=(3, 0),
@@ -227,12 +233,15 @@ def _lines_panel(ax, ds, doc, x, y):
             ax.plot(fx, lo[:, 1], "-", color="black" if shared_hc else colour, lw=1.1)
             hc_drawn = True
     handles = [Line2D([], [], ls="none", marker="o", ms=3.6, mec="none", color="0.3",
-                      label="final $h$ (sweep)"),
-               Line2D([], [], ls="--", lw=0.9, color="0.3",
-                      label=r"$h_e(\theta)$" + (f", labelled by {_label(y)}" if y else "")),
-               Line2D([], [], ls="-", lw=1.1, color="black", label=r"$h_c(\theta)$")]
+                      label="final $h$ (sweep)")]
+    if he_drawn:
+        handles.append(Line2D([], [], ls="--", lw=0.9, color="0.3",
+                              label=r"$h_e(\theta)$" + (f", labelled by {_label(y)}" if y
+                                                         else "")))
+    if hc_drawn:
+        handles.append(Line2D([], [], ls="-", lw=1.1, color="black", label=r"$h_c(\theta)$"))
     ax.legend(handles=handles, loc="upper left", fontsize=6.8)
     ax.set_xlabel(_label(x))
-    ax.set_ylabel(r"final $h$ (mm)")
+    ax.set_ylabel(f"final $h$ ({name})")
     ax.set_ylim(bottom=0.0)
     ax.set_xlim(xs.min() - 0.02 * np.ptp(xs), xs.max() + 0.09 * max(np.ptp(xs), 1e-9))

@@ -268,7 +268,7 @@ def test_a_sweep_interrupted_by_sigint_and_rerun_computes_every_member_once(tmp_
     assert 1 <= len(first) < 4, first
     assert not (out / "sweep.nc").exists()
     assert not list((out / "members").glob(".tmp-*"))   # nothing half-written
-    done = _cli(*SIGINT_SWEEP, "--out", str(out), "--plot")
+    done = _cli(*SIGINT_SWEEP, "--out", str(out))
     assert done.returncode == 0, done.stderr
     assert f"{4 - len(first)} computed now" in done.stdout
     keys = [line.split()[1] for line in journal.read_text().splitlines()]
@@ -277,7 +277,6 @@ def test_a_sweep_interrupted_by_sigint_and_rerun_computes_every_member_once(tmp_
         assert ds.sizes["initial.theta_deg"] == 4
         assert (ds.status.values == "complete").all()
         assert sorted(ds.member_key.values) == sorted(keys)
-    assert (out / "regime_map.png").stat().st_size > 10_000
 
 
 # ---------------------------------------------------------------------------------------------
@@ -328,3 +327,10 @@ def test_cli_sweep_zip_and_its_refusals(tmp_path, capsys):
         err = capsys.readouterr().err
         assert match in err and err.count("\n") == 1
     assert not (tmp_path / "x").exists()
+    # a grid with --plot draws the regime map (one parameter: h against it, no loci here)
+    grid = ["sweep", "parez-stop", "--param", "floor.H=5.0,9.6", "--engine", "serial",
+            "--t-end", "4", "--dt", "0.1", "--cells", "20", "--no-progress", "--plot",
+            "--out", str(tmp_path / "g")]
+    assert main(grid) == 0
+    assert "regime map" in capsys.readouterr().out
+    assert (tmp_path / "g" / "regime_map.png").stat().st_size > 10_000
