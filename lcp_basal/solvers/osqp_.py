@@ -368,7 +368,9 @@ class OSQP(Solver):
         changed matrix values) updated in place, the extension object called directly."""
         clock = time.perf_counter
         t0 = clock()
-        key = ("osqp_lean", qp.osqp_pattern, self)
+        # a session serves its own solver's settings; another instance's get their own key
+        # (hashing a frozen dataclass of 22 fields costs a microsecond per solve)
+        key = ("osqp_lean", qp.osqp_pattern) + (() if session.solver is self else (self,))
         ws = session.store.get(key)
         try:
             with _quiet(session):
@@ -434,10 +436,10 @@ class OSQP(Solver):
         """Update the workspace ``ws`` to ``qp``'s data; returns what was updated."""
         ext, big = ws["ext"], ws["inf"]
         Px, Ax = qp.osqp_Px, qp.osqp_Ax
-        newP = not np.array_equal(Px, ws["Px"])
+        newP = not (Px.shape == ws["Px"].shape and (Px == ws["Px"]).all())
         # a read-only array seen before holds the same values (moving_grid_linear's constant A)
         newA = not (Ax is ws["Ax_src"] and not Ax.flags.writeable) \
-            and not np.array_equal(Ax, ws["Ax"])
+            and not (Ax.shape == ws["Ax"].shape and (Ax == ws["Ax"]).all())
         ws["Ax_src"] = Ax
         if ext is None:  # pragma: no cover - the public API
             upd = {"q": qp.q, "l": qp.l, "u": qp.u}
