@@ -534,54 +534,48 @@ def back_many(cpT, dpT, scale, XT):
             xr[j] = v[j] / scale[j]
 
 
-def profile_many(P, idx, Kg, vnT, ZT, hs, eta, uT, yT, cols, gbs, smax, q):
+def v0_many(cpT, dpT, v0):
+    """``v_0`` of every column's sweep (the back-substitution of :func:`back`, in lanes,
+    without storing the other velocities)."""
+    N, Ka = cpT.shape
+    for j in range(Ka):
+        v0[j] = dpT[N - 1, j]
+    for i in range(N - 2, -1, -1):
+        cr, dr = cpT[i], dpT[i]
+        for j in range(Ka):
+            v0[j] = dr[j] - cr[j] * v0[j]
+    for j in range(Ka):
+        v0[j] = v0[j] / 1.0
+
+
+def profile_many(P, idx, Kg, vnT, ZT, hs, eta, u, y, cols, gbs, smax, q):
     """:func:`profile` of the answers ``ZT[:, j]`` at ``hs[j]`` of the columns ``idx`` whose
-    ``cols[j]`` is true, into the columns ``idx[j]`` of ``uT, yT`` (the state, transposed) and
-    ``gbs, smax, q`` (the same operations per lane as :func:`profile`)."""
+    ``cols[j]`` is true, into the rows ``idx[j]`` of ``u, y`` (the state) and ``gbs, smax, q``
+    (the same operations as :func:`profile`; a column's row is written contiguously)."""
     N, Ka = vnT.shape[0], idx.size
-    Uc = np.empty(Ka)
     for j in range(Ka):
-        Uc[j] = P[idx[j], I_U]
-    k0 = idx[0] if Ka else 0
-    dense = Ka > 0 and idx[Ka - 1] - k0 == Ka - 1   # consecutive columns (the usual block)
-    for j in range(Ka):
-        dense = dense and cols[j]
-    for i in range(N):
-        ur, yr, zr, ei = uT[i], yT[i], ZT[i], eta[i]
-        if dense:  # contiguous stores (vectorised)
-            for j in range(Ka):
-                ur[k0 + j] = Uc[j] * zr[j]
-                yr[k0 + j] = ei * hs[j]
+        if not cols[j]:
             continue
-        for j in range(Ka):
-            if cols[j]:
-                k = idx[j]
-                ur[k] = Uc[j] * zr[j]
-                yr[k] = ei * hs[j]
-    for j in range(Ka):
-        if cols[j]:
-            k = idx[j]
-            uT[N, k] = 0.0
-            yT[N, k] = eta[N] * hs[j]
-            gbs[k] = shear(P[k], Kg, vnT[:, j], uT[N - 1, k], hs[j])
-    sm = np.full(Ka, -math.inf)
-    acc = np.zeros(Ka)
-    dy = np.empty(Ka)
-    for j in range(Ka):
-        dy[j] = hs[j] / N
-    for i in range(N):
-        ur, un = uT[i], uT[i + 1]
-        for j in range(Ka):
-            k = idx[j]
-            s_ = -(un[k] - ur[k]) / dy[j]
-            if s_ > sm[j]:
-                sm[j] = s_
-            acc[j] += 0.5 * (un[k] + ur[k])
-    for j in range(Ka):
-        if cols[j]:
-            k = idx[j]
-            smax[k] = max(sm[j], gbs[k])
-            q[k] = hs[j] * (acc[j] / N)
+        k = idx[j]
+        U, h = P[k, I_U], hs[j]
+        uk, yk = u[k], y[k]
+        for i in range(N):
+            uk[i] = U * ZT[i, j]
+            yk[i] = eta[i] * h
+        uk[N] = 0.0
+        yk[N] = eta[N] * h
+        gb = shear(P[k], Kg, vnT[:, j], uk[N - 1], h)
+        dy = h / N
+        sm = -math.inf
+        acc = 0.0
+        for i in range(N):
+            s_ = -(uk[i + 1] - uk[i]) / dy
+            if s_ > sm:
+                sm = s_
+            acc += 0.5 * (uk[i + 1] + uk[i])
+        gbs[k] = gb
+        smax[k] = max(sm, gb)
+        q[k] = h * (acc / N)
 
 
 def pack_column(P, Kg, vn, cpT, dpT, j, h, z):
@@ -730,8 +724,7 @@ def thickness_many(P, idx, Kg, vnT, guess, rtol, max_secant, roundoff, mode_tol,
     rhn = np.empty(Ka)
     vl = np.empty(Ka)
     swept = np.zeros(Ka, dtype=np.bool_)  # cpT, dpT hold the column's answer
-    ones = np.ones(Ka)
-    V0 = np.empty((N, Ka))
+    V0 = np.empty(Ka)
     for j in range(Ka):
         xe[j] = P[idx[j], I_HN]
         st[j] = _S_BYPASS
@@ -744,7 +737,7 @@ def thickness_many(P, idx, Kg, vnT, guess, rtol, max_secant, roundoff, mode_tol,
         # test needs v_0
         forward_many(P, idx, Kg, vnT, xe, cpT, dpT, rounds == 0, vl)
         if rounds == 0:
-            back_many(cpT, dpT, ones, V0)   # v_0 of the bypass test
+            v0_many(cpT, dpT, V0)   # v_0 of the bypass test
         rounds += 1
         active = 0
         for j in range(Ka):
@@ -764,7 +757,7 @@ def thickness_many(P, idx, Kg, vnT, guess, rtol, max_secant, roundoff, mode_tol,
                 has_floor = Pk[I_FLOOR] != 0.0
                 H = Pk[I_H] if has_floor else math.inf
                 gm = gamma_max(Pk, hn)
-                slack = mode_tol * max(gm, abs(V0[0, j]) / hn)
+                slack = mode_tol * max(gm, abs(V0[j]) / hn)
                 if hn >= H:
                     if gb >= -slack:
                         mode[j], hz[j], st[j] = FLOOR, hn, _S_DONE
@@ -891,6 +884,8 @@ def thickness_many(P, idx, Kg, vnT, guess, rtol, max_secant, roundoff, mode_tol,
 #: ``3 N B`` floats, 300 kB at N = 200) stay in the L2 cache; larger blocks stream them from
 #: memory (K = 1000 in one block: 4.2 floors per column-step against 1.2).
 BATCH_BLOCK = 64
+#: ... and at most this many cells times columns per block (8 columns at N = 2000)
+BATCH_CELLS = 12_800
 
 #: Outcomes of a column's step in :func:`batch_step`.
 B_SOLVED, B_PYTHON = 0, 1
@@ -898,27 +893,28 @@ B_SOLVED, B_PYTHON = 0, 1
 BATCH_CONSTANTS = ("tan_phi_c", "tan_phi_e", "chi", "D", "wall", "H", "h_scale")
 
 
-def batch_step(C, tt, gp, dt, h, e, d, uT, todo, Kg, eta, P, rtol, max_secant, roundoff,
-               mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, uT_new, yT_new):
+def batch_step(C, tt, gp, dt, h, e, d, u, todo, Kg, eta, P, rtol, max_secant, roundoff,
+               mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, u_new, y_new):
     """One step of ``K`` independent columns (:func:`lcp_basal.batch.simulate_batch`): for
     each column ``k`` with ``todo[k]``, exactly what one run's step does on the compiled
     route -- ``MovingGrid.pose`` (the guess, the arrest thickness, the step's numbers),
     ``enumeration``'s bypass test and secant search (:func:`thickness`), the core's residual
     check (:func:`residuals`; the verdict itself is applied by the caller), ``read``
     (``settle``, the mode label, the profile) -- with the same operations in the same order,
-    so the answers are the same to the bit. The columns' states are held transposed
-    (``uT[:, k]``: the velocities of column ``k`` at the nodes) so that the sweeps, the
-    back-substitutions, the residual rows and the profiles run across the columns in SIMD
-    lanes (:func:`forward_many`, :func:`thickness_many`, :func:`back_many`,
-    :func:`residuals_many`, :func:`profile_many`).
+    so the answers are the same to the bit. The columns are taken in blocks, each transposed
+    into lanes (``vnT[:, j]``), so that the sweeps, the back-substitution and the residual rows
+    run across the columns in SIMD lanes (:func:`forward_many`, :func:`thickness_many`,
+    :func:`back_many`, :func:`residuals_many`); the states stay one row per column (``u[k]``,
+    read and written contiguously: a column-major state, strided, defeated the prefetcher,
+    3x slower at N = 2000, K = 100).
 
     ``code[k]``: :data:`B_SOLVED` (an answer, its residuals in ``res``, ``comp``: the caller
     applies the core's verdict, :func:`lcp_basal.verdict.accepts`) or :data:`B_PYTHON` (the
     Python search must decide, or a start from rest: the caller takes that step the ordinary
-    way). The new state goes to ``h, e, d`` (in place), ``uT_new``, ``yT_new`` (the columns
+    way). The new state goes to ``h, e, d`` (in place), ``u_new``, ``y_new`` (the columns
     answered), ``mode`` (the codes of :func:`thickness`, 5 = rest), ``gbs``, ``smax``, ``q``.
     """
-    K, N = uT.shape[1], uT.shape[0] - 1
+    K, N = u.shape[0], u.shape[1] - 1
     # the columns with a layer (a start from rest takes the ordinary path), and their old
     # velocities gathered row by row (memory order), with max |v| per column (absmax)
     Ka = 0
@@ -935,32 +931,34 @@ def batch_step(C, tt, gp, dt, h, e, d, uT, todo, Kg, eta, P, rtol, max_secant, r
             idx[j] = k
             j += 1
     # blocks of columns small enough for the sweeps to stay in the cache
-    for b0 in range(0, Ka, BATCH_BLOCK):
-        _batch_block(C, tt, gp, dt, h, e, d, uT, Kg, eta, P, rtol, max_secant, roundoff,
-                     mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, uT_new, yT_new,
-                     idx[b0:b0 + BATCH_BLOCK])
+    B = max(8, min(BATCH_BLOCK, BATCH_CELLS // N))
+    for b0 in range(0, Ka, B):
+        _batch_block(C, tt, gp, dt, h, e, d, u, Kg, eta, P, rtol, max_secant, roundoff,
+                     mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, u_new, y_new,
+                     idx[b0:b0 + B])
 
 
-def _batch_block(C, tt, gp, dt, h, e, d, uT, Kg, eta, P, rtol, max_secant, roundoff, mode_tol,
-                 tol, code, mode, evals, res, comp, gbs, smax, q, uT_new, yT_new, idx):
+def _batch_block(C, tt, gp, dt, h, e, d, u, Kg, eta, P, rtol, max_secant, roundoff, mode_tol,
+                 tol, code, mode, evals, res, comp, gbs, smax, q, u_new, y_new, idx):
     """:func:`batch_step` for the columns ``idx`` (one block)."""
-    K, N = uT.shape[1], uT.shape[0] - 1
+    K, N = u.shape[0], u.shape[1] - 1
     Ka = idx.size
+    # the block's old velocities, transposed (lanes), and max |v| per column (absmax)
     vnT = np.empty((N, Ka))
     vmax = np.zeros(Ka)
     vnan = np.zeros(Ka, dtype=np.bool_)
-    k0 = idx[0] if Ka else 0
-    step = 1 if Ka > 0 and idx[Ka - 1] - k0 == Ka - 1 else 0  # consecutive columns
-    for i in range(N):
-        ur, vr = uT[i], vnT[i]
-        for j in range(Ka):
-            x = ur[k0 + j] if step else ur[idx[j]]
-            vr[j] = x
+    for j in range(Ka):
+        uk = u[idx[j]]
+        m = 0.0
+        for i in range(N):
+            x = uk[i]
+            vnT[i, j] = x
             a = abs(x)
             if a != a:
                 vnan[j] = True
-            elif a > vmax[j]:
-                vmax[j] = a
+            elif a > m:
+                m = a
+        vmax[j] = m
     guesses = np.empty(K)
     for j in range(Ka):
         k = idx[j]
@@ -1081,8 +1079,8 @@ def _batch_block(C, tt, gp, dt, h, e, d, uT, Kg, eta, P, rtol, max_secant, round
             d[k] = hn / dt
             h[k] = 0.0
             for i in range(N + 1):
-                uT_new[i, k] = 0.0
-                yT_new[i, k] = eta[i] * 0.0
+                u_new[k, i] = 0.0
+                y_new[k, i] = eta[i] * 0.0
             gbs[k] = 0.0
             smax[k] = 0.0
             q[k] = 0.0
@@ -1093,7 +1091,7 @@ def _batch_block(C, tt, gp, dt, h, e, d, uT, Kg, eta, P, rtol, max_secant, round
         h[k] = hnew
         hs[j] = hnew
         cols[j] = True
-    profile_many(P, idx, Kg, vnT, ZT, hs, eta, uT_new, yT_new, cols, gbs, smax, q)
+    profile_many(P, idx, Kg, vnT, ZT, hs, eta, u_new, y_new, cols, gbs, smax, q)
 
 
 def _pack_rates(P, Kg, vn, vl, h, zt):
@@ -1118,7 +1116,8 @@ _FUNCTIONS = ("forward", "back", "shear", "reduced", "bypass", "secant", "residu
 _CALLED = ("_coefficients", "_scalars", "gamma_max", "forward", "back", "shear",
            "reduced", "bypass", "secant", "pack", "thickness", "residuals", "profile",
            "absmax", "forward_many", "back_many", "pack_column", "thickness_many",
-           "_residual_tail", "residuals_many", "profile_many", "_pack_rates", "_batch_block")
+           "_residual_tail", "residuals_many", "profile_many", "_pack_rates", "_batch_block",
+           "v0_many")
 
 
 # ---------------------------------------------------------------------------------------------

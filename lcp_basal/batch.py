@@ -128,9 +128,8 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
     h = np.array([s.h for s in states])
     e = np.array([s.e for s in states])
     d = np.array([s.d for s in states])
-    # the columns' profiles, transposed (column k is uT[:, k]): the kernels run across columns
-    uT = np.ascontiguousarray(np.array([s.u for s in states]).T)
-    yT = np.ascontiguousarray(np.array([s.y for s in states]).T)
+    u = np.array([s.u for s in states])   # one row per column
+    y = np.array([s.y for s in states])
     n_steps = times.size - 1
     # the recorded columns, one row per instant (the initial state first)
     rec_f = np.empty((n_steps + 1, K, 12))
@@ -151,7 +150,7 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
     mode = np.zeros(K, dtype=np.int64)
     evals = np.zeros(K, dtype=np.int64)
     res, comp, gbs, smax, q = (np.zeros(K) for _ in range(5))
-    uT_new, yT_new = np.empty((N + 1, K)), np.empty((N + 1, K))
+    u_new, y_new = np.empty((K, N + 1)), np.empty((K, N + 1))
     alive = np.ones(K, dtype=bool)
     failed = [None] * K
     # the enumeration hints of each column (MovingGrid.warm_start: the last relative change of
@@ -189,9 +188,9 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
         todo &= ~((h == 0.0) & ~(tt > tan_phi_e))
         h_old, e_old, d_old = h.copy(), e.copy(), d.copy()
         c0 = time.perf_counter()
-        k_ns.batch_step(C, tt, gp, step, h, e, d, uT, todo, Kg, eta, P, solv.rtol,
+        k_ns.batch_step(C, tt, gp, step, h, e, d, u, todo, Kg, eta, P, solv.rtol,
                         solv.max_secant, _roundoff(), solv.mode_tol, solv.tol, code, mode,
-                        evals, res, comp, gbs, smax, q, uT_new, yT_new)
+                        evals, res, comp, gbs, smax, q, u_new, y_new)
         wall = time.perf_counter() - c0
         kernel_time += wall
         wall /= max(int(todo.sum()), 1)
@@ -200,13 +199,13 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
         done_k = todo & (code == mk.B_SOLVED) & solved
         if done_k.any():
             if done_k.all():   # the new profiles are the state: swap the buffers
-                uT, uT_new = uT_new, uT
-                yT, yT_new = yT_new, yT
+                u, u_new = u_new, u
+                y, y_new = y_new, y
             else:
-                uT[:, done_k] = uT_new[:, done_k]
-                yT[:, done_k] = yT_new[:, done_k]
+                u[done_k] = u_new[done_k]
+                y[done_k] = y_new[done_k]
             row = rec_f[j]
-            row[done_k] = np.stack((np.full(K, t_new), h, uT[0], q, gbs, smax, e, d, res,
+            row[done_k] = np.stack((np.full(K, t_new), h, u[:, 0], q, gbs, smax, e, d, res,
                                     comp, np.zeros(K), np.full(K, wall)), axis=1)[done_k]
             rec_m[j, done_k] = _MODE_ARRAY[mode[done_k]]
             rec_s[j, done_k] = "solved"
@@ -214,8 +213,8 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
             rec_i[j, done_k, 1] = 1
             if j in save_at:
                 for k in np.flatnonzero(done_k):
-                    profiles[k].append(Profile(t_new, float(h[k]), np.array(yT[:, k]),
-                                               np.array(uT[:, k])))
+                    profiles[k].append(Profile(t_new, float(h[k]), np.array(y[k]),
+                                               np.array(u[k])))
                     last_saved[k] = j
             have_state[done_k] = False
             # MovingGrid.warm_start's hint for the next solve (made a dict only where a
@@ -240,7 +239,7 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                 continue
             else:   # the ordinary path: pose, solve, judge, read (its own session)
                 state = _state_of(last_state[k] if have_state[k] else None, rec_f[j - 1, k],
-                                  rec_m[j - 1, k], uT[:, k], yT[:, k], h_old[k])
+                                  rec_m[j - 1, k], u[k], y[k], h_old[k])
                 hint = {"rel_change": float(rel[k])} if has_hint[k] else None
                 s, rec, diag = _ordinary(form, solv, scenes[k], state, t_new, step, columns,
                                          k, hint)
@@ -250,8 +249,8 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                                  f"({diag['message']})")
                     continue
                 h[k], e[k], d[k] = s.h, s.e, s.d
-                uT[:, k] = s.u
-                yT[:, k] = s.y
+                u[k] = s.u
+                y[k] = s.y
                 rec_f[j, k] = (s.t, s.h, s.surface_velocity, s.discharge, s.basal_shear_rate,
                                s.max_shear_rate, s.e, s.d, rec[2], rec[3], rec[4], rec[5])
                 rec_m[j, k], rec_s[j, k] = s.mode, rec[0]
@@ -259,8 +258,7 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                 last_state[k] = s
                 have_state[k] = True
             if j in save_at:
-                profiles[k].append(Profile(t_new, float(h[k]), np.array(yT[:, k]),
-                                           np.array(uT[:, k])))
+                profiles[k].append(Profile(t_new, float(h[k]), np.array(y[k]), np.array(u[k])))
                 last_saved[k] = j
             if todo[k]:
                 # FixedSteps: the hints for the next solve, after every step that solved
@@ -272,7 +270,7 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
               "kernel_seconds": kernel_time,
               "median_step_seconds": float(np.median(step_times)) if n_steps else math.nan}
     return [_result(scenes[k], form, solv, rec_f[:, k], rec_i[:, k], rec_m[:, k],
-                    rec_s[:, k], profiles[k], failed[k], last_saved[k], uT[:, k], yT[:, k], h[k],
+                    rec_s[:, k], profiles[k], failed[k], last_saved[k], u[k], y[k], h[k],
                     t_end, dt, _done(rec_s[:, k]), timing)
             for k in range(K)]
 
