@@ -320,29 +320,29 @@ class MovingGridLinearStep(QP):
         a2 = l2 + l3
         axa = abs(xe) + abs(xd)
         pa = abs(p) * axa
-        terms = [pa + (l0 + a2), pa + (l1 + a2), abs(xe), abs(xd), axa]
-        qk = [qe, qd, 0.0, 0.0, lo]
-        z = [xe, xd, l0, l1, l2]
+        # each row against max(1, |q_K|, its terms), as KKTLayout.residuals; written out row by
+        # row (a loop over lists cost twice as much)
+        F0, F1 = F[0], F[1]
+        s0 = max(1.0, abs(qe), pa + (l0 + a2))
+        s1 = max(1.0, abs(qd), pa + (l1 + a2))
+        t0, t1 = xe / s0, xd / s1
+        nat = max(abs(xe - (xe - F0)), abs(xd - (xd - F1)))
+        sc = max(abs(t0 - (t0 - F0 / s0)), abs(t1 - (t1 - F1 / s1)))
+        comp = 0.0
+        pairs = ((l0, xe, max(1.0, abs(xe))), (l1, xd, max(1.0, abs(xd))),
+                 (l2, ax - lo, max(1.0, abs(lo), axa)))
         if floor:
-            F.append(-(ax - up))
-            terms.append(axa)
-            qk.append(up)
-            z.append(l3)
-        nat = sc = comp = 0.0
-        for i in range(len(z)):
-            zi, Fi = z[i], F[i]
-            s = max(1.0, abs(qk[i]), terms[i])
-            zt = zi / s
-            if i < 2:  # free rows
-                nat = max(nat, abs(zi - (zi - Fi)))
-                sc = max(sc, abs(zt - (zt - Fi / s)))
-            else:  # pairs 0 <= lam_i ⊥ F_i >= 0
-                nat = max(nat, abs(zi - max(zi - Fi, 0.0)))
-                sc = max(sc, abs(zt - max(zt - Fi / s, 0.0)))
-                comp = max(comp, abs(zi * max(Fi, 0.0)))
+            pairs += ((l3, up - ax, max(1.0, abs(up), axa)),)
+        for zi, Fi, si in pairs:  # 0 <= lam_i ⊥ F_i >= 0
+            w = zi - Fi
+            nat = max(nat, abs(zi - (w if w > 0.0 else 0.0)))
+            zt = zi / si
+            w = zt - Fi / si
+            sc = max(sc, abs(zt - (w if w > 0.0 else 0.0)))
+            comp = max(comp, abs(zi * (Fi if Fi > 0.0 else 0.0)))
         if not math.isfinite(sc):
             sc = math.inf
-        eqs = max(abs(F[0]), abs(F[1]))
+        eqs = max(abs(F0), abs(F1))
         return Residuals(natural=nat, feasibility=0.0, complementarity=comp, equations=eqs,
                          scaled=sc)
 
