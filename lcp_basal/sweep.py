@@ -114,7 +114,8 @@ QUANTITIES = MappingProxyType({
     "surface_velocity_final": ("m s-1", "surface velocity at the end of the run"),
     "max_surface_velocity": ("m s-1", "largest surface velocity of the run"),
     "t_floor": ("s", "time the column first reaches the floor (NaN: never)"),
-    "t_d": ("s", "start of detrainment after a floor-bound stage (NaN: not seen)"),
+    "t_d": ("s", "start of detrainment (after a floor-bound stage: located inside its step; "
+                 "else the end of the first detraining step; NaN: not seen)"),
     "t_a": ("s", "arrest: the surface velocity reaches 0 (NaN: not seen)"),
     "final_mode": ("", "mode of the last step (rest, bypass, entrain, detrain, floor)"),
     "steps": ("1", "time steps taken"),
