@@ -40,8 +40,9 @@ __all__ = ["simulate_batch"]
 
 #: mode names by the codes of the batch kernel
 _MODE_NAMES = (None, "bypass", "floor", "entrain", "detrain", "rest")
-_MODE_ARRAY = np.array(_MODE_NAMES, dtype=object)
-_MODE_ARRAY.flags.writeable = False
+#: the labels recorded as small codes during the run (names at the end)
+_MODES = ("initial-none", "bypass", "floor", "entrain", "detrain", "rest")
+_STATUSES = ("unrecorded", "initial", "solved", "none")
 
 
 def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = None,
@@ -134,13 +135,13 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
     # the recorded columns, one row per instant (the initial state first)
     rec_f = np.empty((n_steps + 1, K, 12))
     rec_i = np.zeros((n_steps + 1, K, 2), dtype=np.int64)
-    rec_m = np.empty((n_steps + 1, K), dtype=object)
-    rec_s = np.empty((n_steps + 1, K), dtype=object)
+    rec_m = np.zeros((n_steps + 1, K), dtype=np.int8)    # codes of _MODES
+    rec_s = np.zeros((n_steps + 1, K), dtype=np.int8)    # codes of _STATUSES (0: no row)
     for k, s in enumerate(states):
         rec_f[0, k] = (s.t, s.h, s.surface_velocity, s.discharge, s.basal_shear_rate,
                        s.max_shear_rate, s.e, s.d, *INITIAL_RECORD[2:6])
-    rec_m[0] = [s.mode for s in states]
-    rec_s[0] = INITIAL_RECORD[0]
+    rec_m[0] = [_MODES.index(s.mode) for s in states]
+    rec_s[0] = _STATUSES.index(INITIAL_RECORD[0])
     save_at = {int(np.argmin(np.abs(times - s))) for s in save_times if 0.0 < s <= t_end}
     eta = _nodes(N)
     profiles = [[Profile(s.t, s.h, np.array(s.y), np.array(s.u))] for s in states]
@@ -171,6 +172,7 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
     last_state = list(states)
     t_prev = float(times[0])
     last_saved = [0] * K
+    roundoff = _roundoff()
     loop0 = time.perf_counter()
     kernel_time = 0.0
     step_times = np.empty(n_steps)
@@ -189,7 +191,7 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
         h_old, e_old, d_old = h.copy(), e.copy(), d.copy()
         c0 = time.perf_counter()
         k_ns.batch_step(C, tt, gp, step, h, e, d, u, todo, Kg, eta, P, solv.rtol,
-                        solv.max_secant, _roundoff(), solv.mode_tol, solv.tol, code, mode,
+                        solv.max_secant, roundoff, solv.mode_tol, solv.tol, code, mode,
                         evals, res, comp, gbs, smax, q, u_new, y_new)
         wall = time.perf_counter() - c0
         kernel_time += wall
@@ -205,10 +207,18 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                 u[done_k] = u_new[done_k]
                 y[done_k] = y_new[done_k]
             row = rec_f[j]
-            row[done_k] = np.stack((np.full(K, t_new), h, u[:, 0], q, gbs, smax, e, d, res,
-                                    comp, np.zeros(K), np.full(K, wall)), axis=1)[done_k]
-            rec_m[j, done_k] = _MODE_ARRAY[mode[done_k]]
-            rec_s[j, done_k] = "solved"
+            if done_k.all():   # the usual step: whole columns
+                for c, x in enumerate((t_new, h, u[:, 0], q, gbs, smax, e, d, res, comp, 0.0,
+                                       wall)):
+                    row[:, c] = x
+                rec_m[j] = mode
+                rec_s[j] = 2
+            else:
+                row[done_k] = np.stack((np.full(K, t_new), h, u[:, 0], q, gbs, smax, e, d,
+                                        res, comp, np.zeros(K), np.full(K, wall)),
+                                       axis=1)[done_k]
+                rec_m[j, done_k] = mode[done_k]
+                rec_s[j, done_k] = 2
             rec_i[j, done_k, 0] = evals[done_k]
             rec_i[j, done_k, 1] = 1
             if j in save_at:
@@ -227,7 +237,7 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                 rec_f[j, k] = rec_f[j - 1, k]
                 rec_f[j, k, 0], rec_f[j, k, 6], rec_f[j, k, 7] = t_new, 0.0, 0.0
                 rec_f[j, k, 8:] = (0.0, 0.0, 0.0, 0.0)
-                rec_m[j, k], rec_s[j, k] = "rest", "none"
+                rec_m[j, k], rec_s[j, k] = 5, 3
                 rec_i[j, k] = (0, 0)
                 have_state[k] = False
             elif code[k] == mk.B_SOLVED and not solved[k]:
@@ -239,7 +249,7 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                 continue
             else:   # the ordinary path: pose, solve, judge, read (its own session)
                 state = _state_of(last_state[k] if have_state[k] else None, rec_f[j - 1, k],
-                                  rec_m[j - 1, k], u[k], y[k], h_old[k])
+                                  _MODES[rec_m[j - 1, k]], u[k], y[k], h_old[k])
                 hint = {"rel_change": float(rel[k])} if has_hint[k] else None
                 s, rec, diag = _ordinary(form, solv, scenes[k], state, t_new, step, columns,
                                          k, hint)
@@ -253,7 +263,7 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                 y[k] = s.y
                 rec_f[j, k] = (s.t, s.h, s.surface_velocity, s.discharge, s.basal_shear_rate,
                                s.max_shear_rate, s.e, s.d, rec[2], rec[3], rec[4], rec[5])
-                rec_m[j, k], rec_s[j, k] = s.mode, rec[0]
+                rec_m[j, k], rec_s[j, k] = _MODES.index(s.mode), _STATUSES.index(rec[0])
                 rec_i[j, k] = (rec[1], rec[6])
                 last_state[k] = s
                 have_state[k] = True
@@ -306,19 +316,25 @@ def _ordinary(form, solv, scene, state, t_new, step, columns, k, warm):
 
 
 def _done(statuses):
-    return int(sum(1 for s in statuses[1:] if s is not None))
+    """Steps recorded (rows after the initial one with a status)."""
+    return int(np.count_nonzero(statuses[1:]))
 
 
 class _Columns:
     """The recorded rows of one column in the layout of a :class:`StepBuffer`."""
 
     def __init__(self, f, i, modes, statuses):
-        buf = StepBuffer(capacity=max(len(modes), 1))
         n = len(modes)
+        buf = StepBuffer(capacity=max(n, 1))
         buf._f[:n] = f
         buf._i[:n] = i
-        buf._c[:n, 0] = [buf.codes["mode"].code(m) for m in modes]
-        buf._c[:n, 1] = [buf.codes["status"].code(s) for s in statuses]
+        # the labels' codes in the buffer's tables, assigned in order of appearance
+        for col, codes, names, table in ((0, modes, _MODES, buf.codes["mode"]),
+                                         (1, statuses, _STATUSES, buf.codes["status"])):
+            lookup = np.zeros(len(names), dtype=np.int8)
+            for c in dict.fromkeys(codes.tolist()):
+                lookup[c] = table.code(names[c])
+            buf._c[:n, col] = lookup[codes]
         buf.n = n
         self.buffer = buf
 
@@ -326,7 +342,7 @@ class _Columns:
 def _result(scene, form, solv, f, i, modes, statuses, profiles, failure, last_saved, u, y, h,
             t_end, dt, done, timing):
     n = done + 1
-    cols = _Columns(f[:n], i[:n], list(modes[:n]), list(statuses[:n]))
+    cols = _Columns(f[:n], i[:n], np.asarray(modes[:n]), np.asarray(statuses[:n]))
     if last_saved != done:
         profiles = profiles + [Profile(float(f[n - 1, 0]), float(h), np.array(y), np.array(u))]
     settings = {"t_end": t_end, "dt": dt, "formulation": repr(form), "solver": repr(solv),
