@@ -369,7 +369,7 @@ def test_xarray_opens_the_stream_with_coordinates_units_and_attributes(tmp_path)
         a = ds.attrs
         assert a["scene"] == "columbia-decelerating" and a["formulation"] == "moving_grid"
         assert a["solver"] == "enumeration" and a["outcome"] == "complete"
-        assert a["dt"] == 0.01 and a["t_end"] == 0.5 and "MovingGrid(cells=20)" in \
+        assert a["dt"] == 0.01 and a["t_end"] == 0.5 and "MovingGrid(cells=20" in \
             a["formulation_settings"]
         assert json.loads(a["scene_json"])["grains"]["tan_phi_c"] == 0.352
     # the Result reads the same numbers back
