@@ -187,9 +187,11 @@ def test_refusals_name_the_key_in_one_line_before_any_member_runs(tmp_path, para
     assert not out.exists()
 
 
-def test_an_ill_posed_member_is_recorded_and_the_sweep_goes_on():
+def test_an_ill_posed_member_is_recorded_and_the_sweep_goes_on(capsys):
     ds = lcp_basal.sweep("trento-brittle-start", {"bed.tan_phi_e": [0.5, 0.7]},
-                         engine="serial", t_end=0.5, dt=0.05, cells=20, progress=False)
+                         engine="serial", t_end=0.5, dt=0.05, cells=20, progress=True)
+    captured = capsys.readouterr()
+    assert "member" in captured.err and captured.out == ""   # the bar goes to stderr
     assert list(ds.status.values) == ["ill-posed", "complete"]
     assert "tan_phi_e = 0.5 < grains.tan_phi_c = 0.55" in str(ds.message.values[0])
     assert math.isnan(float(ds.h_final[0])) and not bool(ds.success[0])
