@@ -57,9 +57,11 @@ def measure(workers=(1, 2), repeats: int = 1, engine: str = "processes",
     Returns
     -------
     dict
-        ``runs`` (one record per sweep: workers, wall [s], members' CPU [s], load average
-        before/after), ``median_wall`` per worker count, ``speedup`` (median wall of the
-        fewest workers over that of the most), ``identical`` (the datasets agree).
+        ``runs`` (one record per sweep: workers, wall [s], members' and this process's CPU
+        [s], load average before/after), ``median_wall`` and ``best_wall`` per worker count,
+        ``speedup`` (median wall of the fewest workers over that of the most),
+        ``speedup_best`` (the same of the fastest sweeps: others' jobs only add time),
+        ``identical`` (the datasets agree) and ``differ`` (the variables that do not).
     """
     from lcp_basal.sweep import sweep
     runs, datasets = [], []
@@ -88,13 +90,16 @@ def measure(workers=(1, 2), repeats: int = 1, engine: str = "processes",
                     f"{before:.2f} -> {after:.2f}")
     med = {w: statistics.median(x["wall_s"] for x in runs if x["workers"] == w)
            for w in workers}
+    # the least disturbed sweep of each count (others' jobs only ever add time)
+    best = {w: min(x["wall_s"] for x in runs if x["workers"] == w) for w in workers}
     first = datasets[0]
     differ = sorted({name for d in datasets for name in first.data_vars
                      if not first[name].identical(d[name])})
     identical = not differ
     return {"case": case, "engine": engine, "cpus": len(os.sched_getaffinity(0)),
-            "runs": runs, "median_wall": med,
-            "speedup": med[min(workers)] / med[max(workers)], "identical": identical,
+            "runs": runs, "median_wall": med, "best_wall": best,
+            "speedup": med[min(workers)] / med[max(workers)],
+            "speedup_best": best[min(workers)] / best[max(workers)], "identical": identical,
             "differ": differ}
 
 
@@ -108,7 +113,8 @@ def main(argv=None) -> int:
     res = measure(repeats=args.repeats, engine=args.engine, log=print)
     print(f"40-member sweep, {args.engine}: median wall "
           + ", ".join(f"{w} worker(s) {t:.2f} s" for w, t in res["median_wall"].items())
-          + f"; speed-up {res['speedup']:.2f}x on {res['cpus']} CPUs; datasets identical: "
+          + f"; speed-up {res['speedup']:.2f}x (of the fastest sweeps: "
+          f"{res['speedup_best']:.2f}x) on {res['cpus']} CPUs; datasets identical: "
           f"{res['identical']}" + (f" (differ: {res['differ']})" if res["differ"] else ""))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1, default=str), encoding="utf-8")
