@@ -110,8 +110,9 @@ def forward(P, K, vn, S, h):
     diag = 1.0 + k * 2.0 * pw0 + 0.25 * A
     upper = -k * 2.0 * pw0 - 0.25 * A
     rhs = (dts - wall2 * es[0]) + old * vn[0]
-    c = upper / diag
-    d = rhs / diag
+    inv = 1.0 / diag
+    c = upper * inv
+    d = rhs * inv
     cp[0] = c
     dp[0] = d
     pei = pw0
@@ -119,9 +120,11 @@ def forward(P, K, vn, S, h):
         pwi = pw[i]
         AE = A * E[i]
         lower = -k * pei + AE
-        m = (1.0 + k * (pei + pwi)) - lower * c
-        c = (-k * pwi - AE) / m
-        d = (((dts - wall2 * es[i]) + old * vn[i]) - lower * d) / m
+        # one division a row (two products by its reciprocal): across columns the divisions
+        # bound the throughput of the lanes (forward_many), and the two routes must round alike
+        inv = 1.0 / ((1.0 + k * (pei + pwi)) - lower * c)
+        c = (-k * pwi - AE) * inv
+        d = (((dts - wall2 * es[i]) + old * vn[i]) - lower * d) * inv
         cp[i] = c
         dp[i] = d
         pei = pwi
@@ -495,8 +498,9 @@ def forward_many(P, idx, Kg, vnT, xe, cpT, dpT, store, vl):
         diag = 1.0 + k[j] * 2.0 * pw0 + 0.25 * A[j]
         upper = -k[j] * 2.0 * pw0 - 0.25 * A[j]
         rhs = (dts[j] - wall2[j] * es0) + old[j] * vnT[0, j]
-        c[j] = upper / diag
-        d[j] = rhs / diag
+        inv = 1.0 / diag
+        c[j] = upper * inv
+        d[j] = rhs * inv
     if store:
         for j in range(Ka):
             cpT[0, j] = c[j]
@@ -507,9 +511,9 @@ def forward_many(P, idx, Kg, vnT, xe, cpT, dpT, store, vl):
         for j in range(Ka):
             AE = A[j] * Ei
             lower = -k[j] * pei + AE
-            m = (1.0 + k[j] * (pei + pwi)) - lower * c[j]
-            c[j] = (-k[j] * pwi - AE) / m
-            d[j] = (((dts[j] - wall2[j] * esi) + old[j] * vrow[j]) - lower * d[j]) / m
+            inv = 1.0 / ((1.0 + k[j] * (pei + pwi)) - lower * c[j])
+            c[j] = (-k[j] * pwi - AE) * inv
+            d[j] = (((dts[j] - wall2[j] * esi) + old[j] * vrow[j]) - lower * d[j]) * inv
         if store:
             cnow, dnow = cpT[i], dpT[i]
             for j in range(Ka):
@@ -859,25 +863,11 @@ def thickness_many(P, idx, Kg, vnT, guess, rtol, max_secant, roundoff, mode_tol,
             else:
                 st[j] = _S_DONE
     # the answers found in the search: their sweeps once more, stored (the same numbers as
-    # the evaluation that found them; not an evaluation)
-    sel = np.flatnonzero(~swept & (mode != UNDECIDED))
-    if sel.size:
-        Kb = sel.size
-        vnT2 = np.empty((N, Kb))
-        xe2 = np.empty(Kb)
-        for b in range(Kb):
-            xe2[b] = xe[sel[b]]
-            for i in range(N):
-                vnT2[i, b] = vnT[i, sel[b]]
-        cp2 = np.empty((N, Kb))
-        dp2 = np.empty((N, Kb))
-        vl2 = np.empty(Kb)
-        forward_many(P, idx[sel], Kg, vnT2, xe2, cp2, dp2, True, vl2)
-        for b in range(Kb):
-            j = sel[b]
-            for i in range(N):
-                cpT[i, j] = cp2[i, b]
-                dpT[i, j] = dp2[i, b]
+    # the evaluation that found them; not an evaluation). The whole block is swept, each
+    # column at its last thickness: a column already stored gets the same numbers again, and
+    # gathering the others would cost more than the sweep (strided copies)
+    if np.any(~swept & (mode != UNDECIDED)):
+        forward_many(P, idx, Kg, vnT, xe, cpT, dpT, True, vl)
 
 
 #: Columns per block of :func:`batch_step`: the sweeps of a block (``v^n``, ``c'``, ``d'``:
