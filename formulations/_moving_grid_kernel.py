@@ -99,8 +99,10 @@ def forward(P, K, vn, S, h):
     half cell: ``diag = 1 + 2 k p_{1/2} + A/4``, ``upper = -2 k p_{1/2} - A/4``), ``rhs =
     v^n_i + dt s(eta_s)``. Every scalar is read into a local first (the compiler cannot
     hoist loads from ``P`` over the stores into ``S``); ``p_{i-1/2}`` is carried from the
-    previous row's ``p_{i+1/2}`` (the same number). The sweep is bound by the latency of its
-    division chain, ~6.4 ns a row (measured at N = 200 to 1e5, storing or not)."""
+    previous row's ``p_{i+1/2}`` (the same number). One division a row, by whose reciprocal
+    both multipliers are formed (the lanes of :func:`forward_many`, which must round alike,
+    are bound by division throughput): the sweep is bound by the latency of that chain, 8.3 ns
+    a row (N = 2000 to 1e5; 6.4 with two divisions, but the lanes then cost 5x more)."""
     N = vn.size
     k, A, dts, wall2 = _scalars(P, h)
     old = 0.0 if P[I_REST] != 0.0 else 1.0
@@ -871,11 +873,12 @@ def thickness_many(P, idx, Kg, vnT, guess, rtol, max_secant, roundoff, mode_tol,
 
 
 #: Columns per block of :func:`batch_step`: the sweeps of a block (``v^n``, ``c'``, ``d'``:
-#: ``3 N B`` floats, 300 kB at N = 200) stay in the L2 cache; larger blocks stream them from
+#: ``3 N B`` floats, 300 kB at N = 200) stay in the cache; larger blocks stream them from
 #: memory (K = 1000 in one block: 4.2 floors per column-step against 1.2).
 BATCH_BLOCK = 64
-#: ... and at most this many cells times columns per block (8 columns at N = 2000)
-BATCH_CELLS = 12_800
+#: ... and at most this many cells times columns per block (25 columns at N = 2000; 8 there
+#: cost 2.6 floors per column-step, 25: 1.5-2.2, 51: 2.0-2.7)
+BATCH_CELLS = 51_200
 
 #: Outcomes of a column's step in :func:`batch_step`.
 B_SOLVED, B_PYTHON = 0, 1
