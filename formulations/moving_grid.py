@@ -619,6 +619,13 @@ class MovingGrid(Formulation):
     ----------
     cells : int
         Number of cells ``N`` across the flowing layer (the grid moves with ``h``).
+    kernel : {"auto", "numba", "python"}
+        Where a step's numbers are computed on the exact route (``enumeration``'s reduced maps
+        and search, the core's residual check of the step, ``read``): compiled by numba
+        (``"numba"``; refused with the install hint when numba is missing), in the numpy
+        reference of this module (``"python"``), or compiled when numba is importable
+        (``"auto"``). The two agree to round-off (``tests/test_moving_grid_kernel.py``); the
+        compiled kernels are :mod:`lcp_basal_formulations._moving_grid_kernel`.
     """
 
     name = "moving_grid"

@@ -31,6 +31,19 @@ it does every step without a prediction.
 It is exact up to the root-finding tolerance, hence the reference against which the other
 solvers are checked.
 
+On fine grids ``r(h)`` is round-off noise near the root (``|r| ~ 1e-10`` at N = 1e5, where
+the thickness it resolves is 1e-12 relative): a secant search whose steps shrink below
+``_ROUNDOFF`` relative while ``|r|`` stops falling has stagnated there, and keeps its best
+point, or the nearest point past the sign change when the best lies beyond it within the same
+round-off band, instead of spending the bracketing search's 15-20 evaluations to land in the
+same band (:func:`_stagnated`).
+
+A step that carries compiled reduced maps (``p.compiled``: the moving grid with numba) runs
+the bypass test and the secant search in one compiled call of the same rules
+(:meth:`Enumeration._solve_compiled`, on buffers kept in the run's session); a start from rest
+or a search the secant steps do not decide falls back to the Python search on the step's numpy
+maps, its evaluations counted with the compiled attempt's.
+
 Small linear problems (LCP, MLCP, box MCP, QP through its KKT system)
 ---------------------------------------------------------------------
 The same solver enumerates the complementary bases of the box-MCP view
