@@ -25,13 +25,26 @@ The step's numbers travel in one float vector ``P`` (indices below), the per-``N
 constants in ``K`` (rows ``p_{i+1/2}``, ``p_{i-1/2}``, ``eta_i/(2 deta)``, ``eta_s``; the
 surface half cell as in :func:`formulations.moving_grid._grid`).
 
+Batched columns
+---------------
+:func:`batch_step` takes one step of ``K`` independent columns for
+:func:`lcp_basal.simulate_batch`: the same decisions as the single route, with the sweeps, the
+back-substitution and the residual rows run across the columns of a block in SIMD lanes
+(:func:`forward_many`, :func:`thickness_many`, :func:`back_many`, :func:`residuals_many`).
+Every lane performs the single route's operations in its order (no fused multiply-adds, no
+reassociation: numba compiles without fast-math), so a batch reproduces ``K`` separate runs to
+the bit (``tests/test_batch.py``).
+
 Compilation
 -----------
 :func:`get` returns the compiled functions (a namespace), building them on the first call of a
 process with ``cache=True`` (numba's on-disk cache: later processes load them), or ``None`` for
 the Python path (``kernel="python"``, or numba absent with ``kernel="auto"``), where the numpy
 reference runs instead. :func:`compile_stats` says how long obtaining them took and whether the
-cache served them. Nothing here keeps state of a problem or a run.
+cache served them. Nothing here keeps state of a problem or a run. (numba invalidates its cache
+by this file's time stamp: a process that imported an older version of the file and compiled
+after it was edited can leave a stale entry; a development-time hazard only, cleared by
+removing ``__pycache__/_moving_grid_kernel.*.nb?``.)
 """
 
 from __future__ import annotations
@@ -43,7 +56,8 @@ from types import MappingProxyType, SimpleNamespace
 
 import numpy as np
 
-__all__ = ["get", "compile_stats", "numba_available", "Workspace", "PARAMS", "NP"]
+__all__ = ["get", "compile_stats", "numba_available", "Workspace", "PARAMS", "NP",
+           "BATCH_CONSTANTS", "B_SOLVED", "B_PYTHON"]
 
 #: The layout of the parameter vector ``P`` of a step.
 PARAMS = ("N", "deta", "h_n", "dt", "G", "g_perp", "wall", "viscous", "gmax_coef", "H",
@@ -584,28 +598,6 @@ def profile_many(P, idx, Kg, vnT, ZT, hs, eta, u, y, cols, gbs, smax, q):
         q[k] = h * (acc / N)
 
 
-def pack_column(P, Kg, vn, cpT, dpT, j, h, z):
-    """:func:`pack` from the sweep in column ``j`` of ``cpT, dpT``."""
-    N = vn.size
-    U, dt, hn = P[I_U], P[I_DT], P[I_HN]
-    v = dpT[N - 1, j]
-    z[N - 1] = v / U
-    for i in range(N - 2, -1, -1):
-        v = dpT[i, j] - cpT[i, j] * v
-        z[i] = v / U
-    if P[I_FREE] != 0.0:
-        z[N] = (h - hn) / dt / U
-        return
-    z[N] = max(h - hn, 0.0) / dt / U
-    z[N + 1] = max(hn - h, 0.0) / dt / U
-    if P[I_FLOOR] != 0.0:
-        phi = 0.0
-        if h >= P[I_H]:
-            gb = shear(P, Kg, vn, dpT[N - 1, j], h)
-            phi = max(-P[I_ELL] * (gamma_max(P, h) - gb), 0.0)
-        z[N + 2] = phi / U
-
-
 def residuals_many(P, idx, Kg, vnT, ZT, Zt, nz, out):
     """:func:`residuals` of the answers of the columns ``idx`` (velocities ``ZT[:, j]``, rates
     ``Zt[j, :nz[j] - N]``), into ``out[:, j]``: the momentum rows with the columns innermost
@@ -1108,7 +1100,7 @@ _FUNCTIONS = ("forward", "back", "shear", "reduced", "bypass", "secant", "residu
               "pack", "thickness", "profile", "absmax", "batch_step")
 _CALLED = ("_coefficients", "_scalars", "gamma_max", "forward", "back", "shear",
            "reduced", "bypass", "secant", "pack", "thickness", "residuals", "profile",
-           "absmax", "forward_many", "back_many", "pack_column", "thickness_many",
+           "absmax", "forward_many", "back_many", "thickness_many",
            "_residual_tail", "residuals_many", "profile_many", "_pack_rates", "_batch_block",
            "v0_many")
 
