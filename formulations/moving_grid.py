@@ -471,15 +471,16 @@ class MovingGridStep(_Equations, ParametricMCP, ThicknessStep):
         compiled route one kernel computes the same numbers from the problem data."""
         if self.kernels is None:
             return super().residuals(z)
-        z = np.asarray(z, dtype=float).reshape(-1)
-        if z.size != self.n:
+        if not (type(z) is np.ndarray and z.dtype == np.float64 and z.ndim == 1):
+            z = np.asarray(z, dtype=float).reshape(-1)
+        if z.size != self.N + self._n_pairs:
             from lcp_basal.errors import ProblemDataError
             raise ProblemDataError(f"a solution of this MCP has {self.n} entries, got {z.size}")
-        k, P, K, vn, _ = self.bind()
+        if self._P is None:
+            self.bind()
         out = self._ws.out
-        k.residuals(P, K, vn, z, out)
-        return Residuals(float(out[0]), float(out[1]), float(out[2]), float(out[3]),
-                         float(out[4]))
+        self.kernels.residuals(self._P, _kernel_grid(self.N), self.v_n, z, out)
+        return Residuals(*out.tolist())
 
     @property
     def x0(self):
