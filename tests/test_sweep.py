@@ -336,3 +336,23 @@ def test_cli_sweep_zip_and_its_refusals(tmp_path, capsys):
     assert main(grid) == 0
     assert "regime map" in capsys.readouterr().out
     assert (tmp_path / "g" / "regime_map.png").stat().st_size > 10_000
+
+
+def test_the_hysteresis_width_of_up_down_ramps_is_tan_phi_e_minus_tan_phi_c(tmp_path):
+    """Section 4: on a slow ramp up and down a brittle bed starts to flow at tan phi_e and the
+    flow arrests at tan phi_c, so the loop is tan phi_e - tan phi_c wide (the notebook
+    regime_map.py draws it); measured per member from its own result."""
+    from lcp_basal.sweep import member_result
+    base = builtin_scene("trento-brittle-start")                # tan phi_c = 0.55
+    ramp = base.replace(protocol=lcp_basal.Protocol.steps(
+        ((0.0, 28.0, 0.0), (10.0, 41.4, 80.0), (110.0, 27.0, 150.0))))
+    out = tmp_path / "loop"
+    ds = lcp_basal.sweep(ramp, {"bed.tan_phi_e": [0.6, 0.7]}, mode="zip", engine="serial",
+                         t_end=270.0, dt=0.5, cells=40, out=out, progress=False)
+    for k, te in enumerate(ds["bed.tan_phi_e"].values):
+        res = member_result(out, str(ds.member_key.values[k]))
+        onset = res.t[np.argmax(res.h > 0.0)]
+        width = math.tan(ramp.protocol.theta(onset)) - math.tan(
+            ramp.protocol.theta(float(ds.t_a.values[k])))
+        # the ramp moves tan theta by ~0.0017 per step: the width is known to a few steps
+        assert width == pytest.approx(te - 0.55, abs=0.004)
