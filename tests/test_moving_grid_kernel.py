@@ -152,7 +152,7 @@ def test_compiled_route_keeps_its_buffers_in_the_session(kernels):
     solver = lcp_basal.registry.solver("enumeration")
     session = solver.prepare()
     sol = solver.solve(step, None, session)
-    assert sol.status.ok and sol.info["mode"] == "detrain"
+    assert sol.status.ok and sol.info["mode"] == "detrain" and sol.info["kernel"] == "numba"
     assert ("moving_grid.workspace", 32) in session.store
     # the same step solved without a session (a private workspace): the same answer
     again = form.pose(sc, state, 0.005, 0.005)

@@ -18,8 +18,10 @@ before (:mod:`lcp_basal.bench.floor`), timed as the rest of the benchmark times 
   included), the compiled calls alone, and the whole call (set-up, the first step taken the
   ordinary way, the results) per column-step.
 
-:func:`run` returns the rows (``section``, ...); :func:`lcp_basal.bench.suite.run` writes them to
-``compiled.csv`` (sweep ``"compiled"``).
+The first row (``section = "compile"``) says how long obtaining the compiled kernels took in
+this process and whether numba's on-disk cache served them. :func:`run` returns the rows
+(``section``, ...); :func:`lcp_basal.bench.suite.run` writes them to ``compiled.csv`` (sweep
+``"compiled"``).
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ import time
 
 import numpy as np
 
-__all__ = ["run", "exact_rows", "batch_rows", "QUICK_SIZES", "SIZES"]
+__all__ = ["run", "exact_rows", "breakdown_rows", "batch_rows", "compile_row", "QUICK_SIZES",
+           "SIZES"]
 
 SIZES = (200, 1000, 10_000, 100_000)
 QUICK_SIZES = (200, 1000)
@@ -126,9 +129,22 @@ def batch_rows(quick: bool = False, progress=None, Ks=None, Ns=None) -> list[dic
     return rows
 
 
+def compile_row() -> dict:
+    """How the kernels were obtained in this process (``section = "compile"``: ``seconds`` of
+    compiling or loading them from numba's on-disk cache, and whether the cache served them)."""
+    from lcp_basal_formulations import _moving_grid_kernel as mk
+    mk.get("auto")
+    st = mk.compile_stats()
+    return {"section": "compile", "case": "", "kernel": "numba" if st else "python",
+            "seconds": st.get("seconds", math.nan), "cache_hit": st.get("cache_hit", False),
+            "note": f"numba {st['numba']}" if st else "numba not available"}
+
+
 def run(quick: bool = False, progress=None) -> list[dict]:
     """All the rows of this section."""
-    return exact_rows(quick, progress) + breakdown_rows(quick) + batch_rows(quick, progress)
+    first = compile_row()
+    return ([first] + exact_rows(quick, progress) + breakdown_rows(quick)
+            + batch_rows(quick, progress))
 
 
 def _say(progress, row):

@@ -196,7 +196,8 @@ class Enumeration(Solver):
             return int(evals)
         mode = _MODES[mode]
         return Solution(z=z, status=Status.SOLVED, message=mode, iterations=evals,
-                        solve_time=time.perf_counter() - t0, info={"mode": mode, "h": h})
+                        solve_time=time.perf_counter() - t0,
+                        info={"mode": mode, "h": h, "kernel": "numba"})
 
     def _solve_python(self, p: ThicknessStep, warm_start, spent: int = 0) -> Solution:
         t0 = time.perf_counter()
