@@ -151,11 +151,18 @@ def test_compiled_route_keeps_its_buffers_in_the_session(kernels):
     step = form.pose(sc, state, 0.005, 0.005)
     solver = lcp_basal.registry.solver("enumeration")
     session = solver.prepare()
+    first = solver.solve(step, None, session)
+    # from a steady state the last rate is 0: no prediction, the Python search decides
+    assert first.status.ok and first.info["kernel"] == "python"
+    assert ("moving_grid.workspace", 32) in session.store
+    ws = session.store[("moving_grid.workspace", 32)]
+    state1 = form.read(sc, state, step, first, 0.005)
+    step = form.pose(sc, state1, 0.01, 0.005)
     sol = solver.solve(step, None, session)
     assert sol.status.ok and sol.info["mode"] == "detrain" and sol.info["kernel"] == "numba"
-    assert ("moving_grid.workspace", 32) in session.store
+    assert session.store[("moving_grid.workspace", 32)] is ws      # the same buffers
     # the same step solved without a session (a private workspace): the same answer
-    again = form.pose(sc, state, 0.005, 0.005)
+    again = form.pose(sc, state1, 0.01, 0.005)
     np.testing.assert_array_equal(solver.solve(again).z, sol.z)
 
 

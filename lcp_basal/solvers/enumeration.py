@@ -217,7 +217,7 @@ class Enumeration(Solver):
             v = cache[h][1]
             return Solution(z=p.pack(v, h), status=status, message=msg or mode,
                             iterations=evals[0], solve_time=time.perf_counter() - t0,
-                            info={"mode": mode, "h": h})
+                            info={"mode": mode, "h": h, "kernel": "python"})
 
         H = math.inf if p.H is None else p.H
         hn = p.h_n
