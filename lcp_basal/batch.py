@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from . import limits, registry
-from .errors import SettingError
+from .errors import SettingError, SolverUnavailable
 from .result import INITIAL_RECORD, Profile, StepBuffer, memory_result
 from .scene import get_scene
 from .simulate import _solve_step
@@ -116,7 +116,12 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                 f"simulate_batch: scene {sc.name!r} has another time grid than "
                 f"{scenes[0].name!r} (its protocol's breakpoints differ); batch only scenes "
                 "that share t_end, dt, save times and breakpoints")
-    k_ns = mk.get("numba")
+    try:
+        k_ns = mk.get("numba")
+    except ImportError as exc:
+        raise SolverUnavailable(f"simulate_batch runs compiled kernels and cannot here: {exc}; "
+                                "pip install lcp_basal[numba], or run simulate() per scene "
+                                "(the numpy reference)") from exc
     form = MovingGrid(cells=N, kernel="numba")
     solv = registry.solver("enumeration", **dict(solver_options or {}))
     K = len(scenes)

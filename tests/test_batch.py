@@ -73,9 +73,15 @@ def test_scenes_on_different_time_grids_are_refused():
         simulate_batch([a, c], t_end=0.5, save_times=())
 
 
-def test_the_batch_needs_the_compiled_kernels():
+def test_the_batch_needs_the_compiled_kernels(monkeypatch):
     with pytest.raises(SettingError, match="kernel = 'python'.*simulate\\(\\) per scene"):
         simulate_batch(["columbia-decelerating"], kernel="python")
+    from lcp_basal.errors import SolverUnavailable
+    from lcp_basal_formulations import _moving_grid_kernel as K
+    monkeypatch.setattr(K, "_COMPILED", [])
+    monkeypatch.setattr(K, "_NUMBA", [None])
+    with pytest.raises(SolverUnavailable, match=r"pip install lcp_basal\[numba\]"):
+        simulate_batch(["columbia-decelerating"], t_end=0.01)
 
 
 def test_the_benchmark_section_measures_the_batch():
