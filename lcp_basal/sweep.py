@@ -72,9 +72,11 @@ different sweep into a ``DIR`` that holds one is refused unless ``force=True``, 
 ``sweep.json``/``sweep.nc`` and still reuses every member already computed. A lock keeps two
 sweeps off one ``DIR``.
 
-SIGINT (Ctrl-C) stops submitting members, lets the members in flight finish and be written,
-and raises :class:`~lcp_basal.errors.Interrupted` carrying the partial dataset; a second SIGINT
-stops at once. ``handle_signals=True`` (the command line) treats SIGTERM the same way.
+SIGINT (Ctrl-C) stops submitting members, lets the members in flight finish and be written
+(on Dask, which does not say which members have started, they are cancelled instead), and raises
+:class:`~lcp_basal.errors.Interrupted` carrying the partial dataset; a second SIGINT stops at
+once. ``handle_signals=True`` (the command line) treats SIGTERM the same way. The local engine
+keeps at most two members per worker submitted, so that few are in flight when it stops.
 """
 
 from __future__ import annotations
