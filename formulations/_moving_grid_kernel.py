@@ -113,10 +113,11 @@ def forward(P, K, vn, S, h):
     half cell: ``diag = 1 + 2 k p_{1/2} + A/4``, ``upper = -2 k p_{1/2} - A/4``), ``rhs =
     v^n_i + dt s(eta_s)``. Every scalar is read into a local first (the compiler cannot
     hoist loads from ``P`` over the stores into ``S``); ``p_{i-1/2}`` is carried from the
-    previous row's ``p_{i+1/2}`` (the same number). One division a row, by whose reciprocal
-    both multipliers are formed (the lanes of :func:`forward_many`, which must round alike,
-    are bound by division throughput): the sweep is bound by the latency of that chain, 8.3 ns
-    a row (N = 2000 to 1e5; 6.4 with two divisions, but the lanes then cost 5x more)."""
+    previous row's ``p_{i+1/2}`` (the same number). The recurrence runs on the pivots'
+    reciprocals (one division a row, both multipliers formed by products): the sweep is bound
+    by the latency of that chain (with two divisions a row it was 6.4 ns a row, but the lanes
+    of :func:`forward_many`, which must round alike, cost 5x more; with the multipliers formed
+    from one reciprocal of ``diag - lower c``, 8.3 ns)."""
     N = vn.size
     k, A, dts, wall2 = _scalars(P, h)
     old = 0.0 if P[I_REST] != 0.0 else 1.0
@@ -126,24 +127,28 @@ def forward(P, K, vn, S, h):
     diag = 1.0 + k * 2.0 * pw0 + 0.25 * A
     upper = -k * 2.0 * pw0 - 0.25 * A
     rhs = (dts - wall2 * es[0]) + old * vn[0]
-    inv = 1.0 / diag
-    c = upper * inv
-    d = rhs * inv
+    r = 1.0 / diag
+    c = upper * r
+    d = rhs * r
     cp[0] = c
     dp[0] = d
     pei = pw0
+    up = upper
     for i in range(1, N):
         pwi = pw[i]
         AE = A * E[i]
         lower = -k * pei + AE
-        # one division a row (two products by its reciprocal): across columns the divisions
-        # bound the throughput of the lanes (forward_many), and the two routes must round alike
-        inv = 1.0 / ((1.0 + k * (pei + pwi)) - lower * c)
-        c = (-k * pwi - AE) * inv
-        d = (((dts - wall2 * es[i]) + old * vn[i]) - lower * d) * inv
+        upper = -k * pwi - AE
+        # the recurrence on the pivot's reciprocal r_i = 1/m_i, m_i = diag_i - lower_i
+        # upper_{i-1} r_{i-1}: one division a row on the chain and nothing after it (the
+        # lanes of forward_many, which must round alike, are bound by division throughput)
+        r = 1.0 / ((1.0 + k * (pei + pwi)) - (lower * up) * r)
+        c = upper * r
+        d = (((dts - wall2 * es[i]) + old * vn[i]) - lower * d) * r
         cp[i] = c
         dp[i] = d
         pei = pwi
+        up = upper
     return d
 
 
@@ -504,6 +509,8 @@ def forward_many(P, idx, Kg, vnT, xe, cpT, dpT, store, vl):
     old = np.empty(Ka)
     c = np.empty(Ka)
     d = np.empty(Ka)
+    r = np.empty(Ka)
+    up = np.empty(Ka)
     for j in range(Ka):
         Pk = P[idx[j]]
         k[j], A[j], dts[j], wall2[j] = _scalars(Pk, xe[j])
@@ -514,9 +521,10 @@ def forward_many(P, idx, Kg, vnT, xe, cpT, dpT, store, vl):
         diag = 1.0 + k[j] * 2.0 * pw0 + 0.25 * A[j]
         upper = -k[j] * 2.0 * pw0 - 0.25 * A[j]
         rhs = (dts[j] - wall2[j] * es0) + old[j] * vnT[0, j]
-        inv = 1.0 / diag
-        c[j] = upper * inv
-        d[j] = rhs * inv
+        r[j] = 1.0 / diag
+        c[j] = upper * r[j]
+        d[j] = rhs * r[j]
+        up[j] = upper
     if store:
         for j in range(Ka):
             cpT[0, j] = c[j]
@@ -527,9 +535,12 @@ def forward_many(P, idx, Kg, vnT, xe, cpT, dpT, store, vl):
         for j in range(Ka):
             AE = A[j] * Ei
             lower = -k[j] * pei + AE
-            inv = 1.0 / ((1.0 + k[j] * (pei + pwi)) - lower * c[j])
-            c[j] = (-k[j] * pwi - AE) * inv
-            d[j] = (((dts[j] - wall2[j] * esi) + old[j] * vrow[j]) - lower * d[j]) * inv
+            upper = -k[j] * pwi - AE
+            rj = 1.0 / ((1.0 + k[j] * (pei + pwi)) - (lower * up[j]) * r[j])
+            c[j] = upper * rj
+            d[j] = (((dts[j] - wall2[j] * esi) + old[j] * vrow[j]) - lower * d[j]) * rj
+            r[j] = rj
+            up[j] = upper
         if store:
             cnow, dnow = cpT[i], dpT[i]
             for j in range(Ka):
