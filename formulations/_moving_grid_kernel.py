@@ -890,7 +890,8 @@ BATCH_CONSTANTS = ("tan_phi_c", "tan_phi_e", "chi", "D", "wall", "H", "h_scale")
 
 
 def batch_step(C, tt, gp, dt, h, e, d, u, todo, Kg, eta, P, rtol, max_secant, roundoff,
-               mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, u_new, y_new):
+               mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, u_new, y_new, t_new,
+               rec_row, rec_int, rec_mode, rec_stat, rel, has_hint):
     """One step of ``K`` independent columns (:func:`lcp_basal.batch.simulate_batch`): for
     each column ``k`` with ``todo[k]``, exactly what one run's step does on the compiled
     route -- ``MovingGrid.pose`` (the guess, the arrest thickness, the step's numbers),
@@ -931,11 +932,13 @@ def batch_step(C, tt, gp, dt, h, e, d, u, todo, Kg, eta, P, rtol, max_secant, ro
     for b0 in range(0, Ka, B):
         _batch_block(C, tt, gp, dt, h, e, d, u, Kg, eta, P, rtol, max_secant, roundoff,
                      mode_tol, tol, code, mode, evals, res, comp, gbs, smax, q, u_new, y_new,
-                     idx[b0:b0 + B])
+                     idx[b0:b0 + B], t_new, rec_row, rec_int, rec_mode, rec_stat, rel,
+                     has_hint)
 
 
 def _batch_block(C, tt, gp, dt, h, e, d, u, Kg, eta, P, rtol, max_secant, roundoff, mode_tol,
-                 tol, code, mode, evals, res, comp, gbs, smax, q, u_new, y_new, idx):
+                 tol, code, mode, evals, res, comp, gbs, smax, q, u_new, y_new, idx, t_new,
+                 rec_row, rec_int, rec_mode, rec_stat, rel, has_hint):
     """:func:`batch_step` for the columns ``idx`` (one block)."""
     K, N = u.shape[0], u.shape[1] - 1
     Ka = idx.size
@@ -1088,6 +1091,33 @@ def _batch_block(C, tt, gp, dt, h, e, d, u, Kg, eta, P, rtol, max_secant, roundo
         hs[j] = hnew
         cols[j] = True
     profile_many(P, idx, Kg, vnT, ZT, hs, eta, u_new, y_new, cols, gbs, smax, q)
+    # the answered columns' records (the time loop's row: t, h, u(0), q, gamma_b, max shear
+    # rate, e, d, residual, complementarity, setup time; the caller adds the solve time and
+    # drops the rows of answers the core's verdict rejects) and MovingGrid.warm_start's hint
+    for j in range(Ka):
+        k = idx[j]
+        if ms[j] == UNDECIDED:
+            continue
+        hn = P[k, I_HN]
+        row = rec_row[k]
+        row[0] = t_new
+        row[1] = h[k]
+        row[2] = u_new[k, 0]
+        row[3] = q[k]
+        row[4] = gbs[k]
+        row[5] = smax[k]
+        row[6] = e[k]
+        row[7] = d[k]
+        row[8] = res[k]
+        row[9] = comp[k]
+        row[10] = 0.0
+        rec_int[k, 0] = evals[k]
+        rec_int[k, 1] = 1
+        rec_mode[k] = mode[k]
+        rec_stat[k] = 2
+        hint = h[k] > 0.0 and hn > 0.0
+        has_hint[k] = hint
+        rel[k] = abs(h[k] - hn) / hn if hint else 0.0
 
 
 def _pack_rates(P, Kg, vn, vl, h, zt):

@@ -195,49 +195,34 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
         todo &= ~((h == 0.0) & ~(tt > tan_phi_e))
         h_old, e_old, d_old = h.copy(), e.copy(), d.copy()
         c0 = time.perf_counter()
+        # the kernel records the rows of the columns it answered (rec_f[j] ...) and their
+        # hints for the next solve (MovingGrid.warm_start's, made a dict only where a column
+        # next takes the ordinary path)
         k_ns.batch_step(C, tt, gp, step, h, e, d, u, todo, Kg, eta, P, solv.rtol,
                         solv.max_secant, roundoff, solv.mode_tol, solv.tol, code, mode,
-                        evals, res, comp, gbs, smax, q, u_new, y_new)
+                        evals, res, comp, gbs, smax, q, u_new, y_new, t_new, rec_f[j],
+                        rec_i[j], rec_m[j], rec_s[j], rel, has_hint)
         wall = time.perf_counter() - c0
         kernel_time += wall
         wall /= max(int(todo.sum()), 1)
-        solved = accepts(res, solv.tol)
-        # the columns the kernel answered and the core accepts: recorded as arrays
-        done_k = todo & (code == mk.B_SOLVED) & solved
-        if done_k.any():
-            if done_k.all():   # the new profiles are the state: swap the buffers
-                u, u_new = u_new, u
-                y, y_new = y_new, y
-            else:
-                u[done_k] = u_new[done_k]
-                y[done_k] = y_new[done_k]
-            row = rec_f[j]
-            if done_k.all():   # the usual step: whole columns
-                for c, x in enumerate((t_new, h, u[:, 0], q, gbs, smax, e, d, res, comp, 0.0,
-                                       wall)):
-                    row[:, c] = x
-                rec_m[j] = mode
-                rec_s[j] = 2
-            else:
-                row[done_k] = np.stack((np.full(K, t_new), h, u[:, 0], q, gbs, smax, e, d,
-                                        res, comp, np.zeros(K), np.full(K, wall)),
-                                       axis=1)[done_k]
-                rec_m[j, done_k] = mode[done_k]
-                rec_s[j, done_k] = 2
-            rec_i[j, done_k, 0] = evals[done_k]
-            rec_i[j, done_k, 1] = 1
-            if j in save_at:
-                for k in np.flatnonzero(done_k):
-                    profiles[k].append(Profile(t_new, float(h[k]), np.array(y[k]),
-                                               np.array(u[k])))
-                    last_saved[k] = j
+        # the core's verdict on every answer; the columns answered and accepted
+        done_k = todo & (code == mk.B_SOLVED) & accepts(res, solv.tol)
+        all_done = bool(done_k.all())
+        if all_done:   # the usual step: the new profiles are the state (swap the buffers)
+            u, u_new = u_new, u
+            y, y_new = y_new, y
+            rec_f[j, :, 11] = wall
+            have_state[:] = False
+        elif done_k.any():
+            u[done_k] = u_new[done_k]
+            y[done_k] = y_new[done_k]
+            rec_f[j, done_k, 11] = wall
             have_state[done_k] = False
-            # MovingGrid.warm_start's hint for the next solve (made a dict only where a
-            # column next takes the ordinary path)
-            hint_k = done_k & (h > 0.0) & (h_old > 0.0)
-            rel[done_k] = np.abs(h - h_old)[done_k] / np.where(hint_k, h_old, 1.0)[done_k]
-            has_hint[done_k] = hint_k[done_k]
-        for k in np.flatnonzero(alive & ~done_k):
+        if done_k.any() and j in save_at:
+            for k in np.flatnonzero(done_k):
+                profiles[k].append(Profile(t_new, float(h[k]), np.array(y[k]), np.array(u[k])))
+                last_saved[k] = j
+        for k in () if all_done else np.flatnonzero(alive & ~done_k):
             if not todo[k]:  # Formulation.advance: the state at rest, moved to t_new
                 rec_f[j, k] = rec_f[j - 1, k]
                 rec_f[j, k, 0], rec_f[j, k, 6], rec_f[j, k, 7] = t_new, 0.0, 0.0
@@ -245,8 +230,10 @@ def simulate_batch(scenes, *, t_end: float | None = None, dt: float | None = Non
                 rec_m[j, k], rec_s[j, k] = 5, 3
                 rec_i[j, k] = (0, 0)
                 have_state[k] = False
-            elif code[k] == mk.B_SOLVED and not solved[k]:
+            elif code[k] == mk.B_SOLVED:
                 # the core's verdict rejects the answer: the column stops at its last state
+                # (the kernel's row of it is dropped)
+                rec_s[j, k] = 0
                 h[k], e[k], d[k] = h_old[k], e_old[k], d_old[k]
                 alive[k] = False
                 failed[k] = (f"failed at t = {t_new:.6g} s: the core's scaled residual "
