@@ -269,7 +269,6 @@ def residuals(P, K, vn, z, out):
                 out[j] = inf
             return
     free_rate = P[I_FREE] != 0.0
-    has_floor = P[I_FLOOR] != 0.0
     rate = z[N] if free_rate else z[N] - z[N + 1]
     h = max(P[I_HN] + dt * U * rate, P[I_HARR])
     k, A, dts, wall2 = _scalars(P, h)
@@ -711,12 +710,12 @@ def thickness_many(P, idx, Kg, vnT, guess, rtol, max_secant, roundoff, mode_tol,
     """:func:`thickness` for the columns ``idx`` in lock step: every round one
     :func:`forward_many` at each column's next thickness, then each column's own decisions
     (the bypass test, the secant steps and their rules, exactly as :func:`thickness` and
-    :func:`secant` make them, resumed round by round). A column that has finished keeps its
-    last thickness, so its sweep (recomputed, to the same bits) is the one its answer needs.
-    Results per column ``j``: ``mode[j]``,
+    :func:`secant` make them, resumed round by round). The first round (at ``h_n``) stores its
+    sweeps, the search's rounds do not; a column that has finished keeps its last thickness,
+    and one stored sweep of the whole block at the end gives every answer its sweep (the same
+    numbers as the evaluation that found it). Results per column ``j``: ``mode[j]``,
     ``hz[j]``, ``evals[j]``; the sweeps of the answers stay in ``cpT, dpT``."""
     Ka = idx.size
-    N = vnT.shape[0]
     xe = np.empty(Ka)
     st = np.empty(Ka, dtype=np.int64)
     ent = np.zeros(Ka, dtype=np.bool_)
