@@ -87,7 +87,9 @@ def test_moving_grid_reduced_matrix_brittle_bed_with_floor():
     assert np.array_equal(S[:, 0], -S[:, 1])
     # the floor multiplier enters the e row only; its row is -(e - d)
     assert S[0, 2] == 1.0 and S[1, 2] == 0.0 and S[2, 2] == 0.0
-    assert np.array_equal(S[2, :2], [-1.0, 1.0])
+    # (its entries are -(dt U)/dt/U: exactly 1 only up to the rounding of that ratio, one ulp
+    # for some velocity scales U, e.g. 0.04599367078063031 at dt = 0.05)
+    np.testing.assert_allclose(S[2, :2], [-1.0, 1.0], rtol=2 * np.finfo(float).eps, atol=0)
     a1, a2 = S[0, 0], S[1, 0]
     assert a1 > 0.0 > a2           # thickening relieves the basal shear within the step
     # a1 + a2 = ell dt gmax'(h), gmax' = gmax/(2h): S is NOT symmetric as posed (brittle bed)
