@@ -105,7 +105,9 @@ def test_moving_grid_reduced_matrix_brittle_bed_with_floor():
     P = view.qp.P if not hasattr(view.qp.P, "toarray") else view.qp.P.toarray()
     assert np.allclose(P, r[0] * a1 * np.array([[1.0, -1.0], [-1.0, 1.0]]), rtol=1e-12)
     A = view.qp.A.toarray() if hasattr(view.qp.A, "toarray") else np.asarray(view.qp.A)
-    assert np.array_equal(A[-1], [-1.0, 1.0]) and view.qp.l[-1] == -red.q[2]
+    # the floor row of S (to its one rounding, as above)
+    np.testing.assert_allclose(A[-1], [-1.0, 1.0], rtol=2 * np.finfo(float).eps, atol=0)
+    assert view.qp.l[-1] == -red.q[2]
 
 
 def test_moving_grid_reduced_matrix_fragile_beds():
