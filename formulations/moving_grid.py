@@ -664,16 +664,9 @@ class MovingGrid(Formulation):
         """True when a bed at rest starts to move at time ``t`` (tan theta above threshold)."""
         return scene.tan_theta(t) > scene.tan_phi_e
 
-    def _make_state(self, t, h, v, e, d, mode, gamma_b, kernels=None) -> State:
+    def _make_state(self, t, h, v, e, d, mode, gamma_b) -> State:
+        # (the compiled route builds its state in _read_compiled, in one kernel pass)
         eta = self.eta
-        if kernels is not None and h > 0.0:
-            # the same numbers in one compiled pass (the discharge's sum in a fixed order)
-            u = np.empty(self.cells + 1)
-            smax, q = kernels.profile(v, h, self.cells, u)
-            return State(t=t, h=h, y=eta * h, u=u, e=e, d=d, mode=mode,
-                         surface_velocity=float(u[0]), discharge=q,
-                         basal_shear_rate=float(gamma_b), max_shear_rate=max(smax, gamma_b),
-                         data=None)
         u = np.concatenate((v, [0.0])) if h > 0.0 else np.zeros(self.cells + 1)
         if h > 0.0:
             shear = -np.diff(u) / (h / self.cells)
@@ -769,13 +762,8 @@ class MovingGrid(Formulation):
             mode = "rest"
         e = max(h - problem.h_n, 0.0) / problem.dt
         d = max(problem.h_n - h, 0.0) / problem.dt
-        k = problem.kernels
-        if k is None:
-            gb = problem.basal_shear_rate(v, h) if h > 0.0 else 0.0
-            return self._make_state(t_new, h, v, e, d, mode, gb)
-        _, P, K, vn, _ = problem.bind()
-        gb = k.shear(P, K, vn, v[-1], h) if h > 0.0 else 0.0
-        return self._make_state(t_new, h, v, e, d, mode, gb, k)
+        gb = problem.basal_shear_rate(v, h) if h > 0.0 else 0.0
+        return self._make_state(t_new, h, v, e, d, mode, gb)
 
     def _read_compiled(self, problem: MovingGridStep, solution, t_new: float) -> State:
         """:meth:`read` on the compiled route: the same decisions, and the profile, its
