@@ -1150,7 +1150,6 @@ _CALLED = ("_coefficients", "_scalars", "gamma_max", "forward", "back", "shear",
 # The compiled code of these pure functions, per process: a code cache, not solver state (it
 # holds nothing of a problem or run and changes no result beyond round-off, which
 # tests/test_moving_grid_kernel.py bounds); tests/test_sessions.py lists these names.
-_NUMBA: list = []
 _STATS: dict = {}
 _BROKEN: list = []
 _COMPILED: list = []
@@ -1162,13 +1161,9 @@ _INLINE = MappingProxyType({"error_model": "numpy"})
 
 
 def _import_numba():
-    if not _NUMBA:
-        try:
-            import numba
-        except Exception:  # noqa: BLE001 - numba missing or broken: the Python path is used
-            numba = None
-        _NUMBA.append(numba)
-    return _NUMBA[0]
+    """The numba module or None (:func:`lcp_basal._compiled.numba`, shared by every kernel)."""
+    from lcp_basal import _compiled
+    return _compiled.numba()
 
 
 def numba_available() -> bool:

@@ -13,6 +13,7 @@ import pytest
 import lcp_basal
 from lcp_basal import simulate, simulate_batch
 from lcp_basal.errors import SettingError
+from lcp_basal import _compiled
 
 pytest.importorskip("numba", reason="numba is not installed: the batch needs compiled kernels")
 
@@ -79,7 +80,7 @@ def test_the_batch_needs_the_compiled_kernels(monkeypatch):
     from lcp_basal.errors import SolverUnavailable
     from lcp_basal_formulations import _moving_grid_kernel as K
     monkeypatch.setattr(K, "_COMPILED", [])
-    monkeypatch.setattr(K, "_NUMBA", [None])
+    monkeypatch.setattr(_compiled, "_MODULE", [None])
     with pytest.raises(SolverUnavailable, match=r"pip install lcp_basal\[numba\]"):
         simulate_batch(["columbia-decelerating"], t_end=0.01)
 

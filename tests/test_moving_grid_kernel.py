@@ -21,6 +21,7 @@ from lcp_basal.problems import residuals as core_residuals
 from lcp_basal.solvers import enumeration as enum_mod
 from lcp_basal_formulations import _moving_grid_kernel as K
 from lcp_basal_formulations.moving_grid import MovingGrid, MovingGridStep
+from lcp_basal import _compiled
 
 
 @pytest.fixture(scope="module")
@@ -174,7 +175,7 @@ def test_python_path_and_missing_compiler(monkeypatch):
     step = form.pose(sc, form.initial_state(sc), 0.005, 0.005)
     assert not step.compiled
     monkeypatch.setattr(K, "_COMPILED", [])
-    monkeypatch.setattr(K, "_NUMBA", [None])
+    monkeypatch.setattr(_compiled, "_MODULE", [None])
     auto = MovingGrid(cells=16)
     step = auto.pose(sc, auto.initial_state(sc), 0.005, 0.005)
     assert not step.compiled
@@ -209,7 +210,7 @@ def test_round_off_stagnation_keeps_a_point_past_the_sign_change():
 
 #: The compiled code of the kernel module, per process (numba, the compiled namespace, how it
 #: was obtained, why it could not be): code caches holding nothing of a problem or a run.
-KERNEL_CODE_CACHES = {"_NUMBA", "_STATS", "_BROKEN", "_COMPILED"}
+KERNEL_CODE_CACHES = {"_STATS", "_BROKEN", "_COMPILED"}
 
 
 def test_no_module_state_in_the_kernel_module_and_the_batch():
