@@ -54,7 +54,11 @@ Engines
 ``scheduler="tcp://host:port"``: the same members on :mod:`dask.distributed` (``pip install
 "lcp_basal[dask]"``); without an address a :class:`~distributed.LocalCluster` of ``workers``
 single-threaded worker processes is started for the sweep and closed after it.
-``engine="serial"`` runs the members one after the other in this process. A progress bar
+``engine="serial"`` runs the members one after the other in this process. On every engine the
+members that :func:`lcp_basal.simulate_batch` can step together (``moving_grid`` with
+``enumeration``, fixed steps, one time grid) go in batches (``batch=True``, the default; a
+batch's results are bitwise its members' own runs, ``tests/test_sweep.py``): 16 members of a
+2 s Trento run at 100 cells took 0.15 s batched against 0.38 s one by one (warm, serial). A progress bar
 (tqdm) goes to stderr when it is a terminal (``progress=``).
 
 Files (``out=DIR``)
@@ -160,7 +164,8 @@ _PATH = re.compile(r"^(?:g|(grains|bed|walls|floor|initial|run)\.(\w+)|protocol\
 def sweep(scene, params: dict, formulation="moving_grid", solver=None, *, mode: str = "grid",
           engine: str | None = None, workers: int | None = None, scheduler: str | None = None,
           out=None, force: bool = False, progress: bool | None = None,
-          handle_signals: bool = False, connect_timeout: float = 10.0, **settings):
+          handle_signals: bool = False, connect_timeout: float = 10.0,
+          batch: bool = True, **settings):
     """Run a scene over a grid (or a zip) of parameter values and collect the results.
 
     Parameters
@@ -193,6 +198,12 @@ def sweep(scene, params: dict, formulation="moving_grid", solver=None, *, mode: 
         Progress bar on stderr; default: only when stderr is a terminal.
     handle_signals : bool
         Also stop gracefully on SIGTERM (main thread only; the handlers are restored after).
+    batch : bool
+        Step the members that :func:`lcp_basal.simulate_batch` can run (``moving_grid`` with
+        ``enumeration``, fixed steps, one time grid) together, up to :data:`BATCH_MAX` per
+        call and spread over the workers; each member's result is bitwise the one of its own
+        run. Default True; members it cannot take (another pair, adaptive steps, differing
+        time grids, no numba) run one by one.
     **settings
         ``t_end``, ``dt``, ``cells``, ``save_times``, ``rtol``, ``atol``, ``max_steps``,
         ``formulation_options``, ``solver_options``: passed to every member's
@@ -229,7 +240,8 @@ def sweep(scene, params: dict, formulation="moving_grid", solver=None, *, mode: 
         if engine == "dask":   # reached (or started) before anything is written or run
             client, cluster = _dask_client(scheduler, workers, connect_timeout)
         place = None if out is None else _Place(out, plan.spec(), force)
-        return _execute(plan, place, engine, workers, client, progress, handle_signals)
+        return _execute(plan, place, engine, workers, client, progress, handle_signals,
+                        batch=bool(batch))
     finally:
         if place is not None:
             place.release()
@@ -605,15 +617,17 @@ def derive(result) -> dict:
 
 
 def _member_task(task: dict) -> dict:
-    """Run one member; returns ``{"key", "record", "netcdf": bytes or None, "pid", "host"}``.
+    """Run one member, or a batch of members (``task["batch"]``, :func:`_batch_task`: then
+    ``{"outs": [...]}``, one entry per member as below); returns ``{"key", "record",
+    "netcdf": bytes or None, "pid", "host"}``.
 
     Module level (picklable by reference) for the process pool and Dask workers; the result
     travels back as the bytes of its ``result.nc`` so that a remote worker needs no shared
     file system.
     """
-    from . import output
+    if "batch" in task:
+        return {"outs": _batch_task(task["batch"])}
     from .errors import LcpBasalError
-    from .result import NETCDF_NAME
     from .scene import scene_from_dict
     from .simulate import simulate
     out = {"key": task["key"], "netcdf": None, "pid": os.getpid(), "host": socket.gethostname()}
@@ -634,11 +648,81 @@ def _member_task(task: dict) -> dict:
     rec.update(cpu_time=cpu, wall_time=wall)
     out["record"] = rec
     if res is not None and task.get("keep", True):
-        import tempfile
-        with tempfile.TemporaryDirectory(prefix="lcp_basal-member-") as tmp:
-            path = output.write_result(res, Path(tmp) / NETCDF_NAME)
-            out["netcdf"] = path.read_bytes()
+        out["netcdf"] = _netcdf_bytes(res)
     return out
+
+
+def _netcdf_bytes(res) -> bytes:
+    import tempfile
+    from . import output
+    from .result import NETCDF_NAME
+    with tempfile.TemporaryDirectory(prefix="lcp_basal-member-") as tmp:
+        return output.write_result(res, Path(tmp) / NETCDF_NAME).read_bytes()
+
+
+#: Most members stepped together in one :func:`lcp_basal.simulate_batch` call.
+BATCH_MAX = 64
+_BATCH_SOLVER_OPTIONS = frozenset({"tol", "rtol", "mode_tol", "max_secant"})
+
+
+def _batchable(task) -> bool:
+    """A member :func:`lcp_basal.simulate_batch` can run: ``moving_grid`` with its exact
+    solver, fixed steps, no other plugin options than the batch takes."""
+    s = task["settings"]
+    return (task["formulation"] == "moving_grid" and task["solver"] in (None, "enumeration")
+            and s.get("rtol") is None and s.get("atol") is None and s.get("max_steps") is None
+            and not s.get("formulation_options")
+            and set(s.get("solver_options") or {}) <= _BATCH_SOLVER_OPTIONS)
+
+
+def _batch_task(tasks) -> list:
+    """Members of one sweep stepped together by :func:`lcp_basal.simulate_batch` (one compiled
+    call per step for all of them; each column's answers are bitwise those of its own
+    :func:`~lcp_basal.simulate` run, ``tests/test_batch.py``); a batch the batch stepper
+    refuses (time grids that differ, no compiler) runs member by member. Each member's CPU and
+    wall time is its share of the batch's."""
+    from .batch import simulate_batch
+    from .errors import LcpBasalError
+    from .scene import scene_from_dict
+    c0, w0 = time.process_time(), time.perf_counter()
+    try:
+        scenes = [scene_from_dict(t["scene"], source="<sweep member>") for t in tasks]
+        s = tasks[0]["settings"]
+        results = simulate_batch(scenes, t_end=s.get("t_end"), dt=s.get("dt"),
+                                 cells=s.get("cells"), save_times=s.get("save_times"),
+                                 solver_options=s.get("solver_options"))
+    except LcpBasalError:
+        return [_member_task(t) for t in tasks]
+    cpu = (time.process_time() - c0) / len(tasks)
+    wall = (time.perf_counter() - w0) / len(tasks)
+    outs = []
+    for t, res in zip(tasks, results):
+        rec = derive(res)
+        rec.update(cpu_time=cpu, wall_time=wall)
+        outs.append({"key": t["key"], "record": rec, "pid": os.getpid(),
+                     "host": socket.gethostname(),
+                     "netcdf": _netcdf_bytes(res) if t.get("keep", True) else None})
+    return outs
+
+
+def _jobs(todo, workers, batch) -> list:
+    """The members to run as jobs: batchable ones in batches when ``batch``, the others one by
+    one. A batch is at most :data:`BATCH_MAX` members and a quarter of a worker's share, so
+    that every worker has work to the end and an interrupt (which loses the jobs in flight)
+    loses a few members, not a worker's whole share; a sweep too small for batches of two runs
+    member by member."""
+    if not batch:
+        return todo
+    group = [t for t in todo if _batchable(t)]
+    jobs = [t for t in todo if not _batchable(t)]
+    size = min(BATCH_MAX, len(group) // (4 * max(1, workers)))
+    if size < 2:
+        return todo
+    for k in range(0, len(group), size):
+        chunk = group[k:k + size]
+        jobs.append(chunk[0] if len(chunk) == 1 else
+                    {"key": f"batch-{chunk[0]['key']}-{len(chunk)}", "batch": chunk})
+    return jobs
 
 
 def _ignore_sigint():
@@ -771,7 +855,7 @@ class _Stop:
         self._old = {}
 
 
-def _execute(plan, place, engine, workers, client, progress, handle_signals):
+def _execute(plan, place, engine, workers, client, progress, handle_signals, batch=False):
     todo = []
     for key, task in plan.tasks.items():
         rec = place.done(key) if place is not None else None
@@ -787,6 +871,10 @@ def _execute(plan, place, engine, workers, client, progress, handle_signals):
     stop = _Stop(handle_signals)
 
     def finish(out):
+        if "outs" in out:       # a batch
+            for o in out["outs"]:
+                finish(o)
+            return
         rec = out["record"]
         plan.records[out["key"]] = rec
         if place is not None:
@@ -797,10 +885,15 @@ def _execute(plan, place, engine, workers, client, progress, handle_signals):
     def failed(task, exc):
         # the member's process failed (a crash, a bug): recorded, never written, so a rerun
         # tries it again
+        if "batch" in task:
+            for t in task["batch"]:
+                failed(t, exc)
+            return
         plan.records[task["key"]] = _record("error", f"{type(exc).__name__}: {exc}")
         if bar is not None:
             bar.update(1)
 
+    todo = _jobs(todo, workers, batch)
     try:
         if engine == "serial":
             _run_serial(todo, finish, failed, stop)

@@ -356,3 +356,21 @@ def test_the_hysteresis_width_of_up_down_ramps_is_tan_phi_e_minus_tan_phi_c(tmp_
             ramp.protocol.theta(float(ds.t_a.values[k])))
         # the ramp moves tan theta by ~0.0017 per step: the width is known to a few steps
         assert width == pytest.approx(te - 0.55, abs=0.004)
+
+
+def test_batched_members_equal_members_run_one_by_one(tmp_path):
+    # 16 members on one worker: batches of 4 (lcp_basal.simulate_batch), bit for bit the
+    # members of an unbatched sweep
+    from lcp_basal.sweep import member_result
+    params = {"protocol.theta_deg": [38, 40, 42, 44], "bed.tan_phi_e": [0.6, 0.65, 0.7, 0.75]}
+    kw = dict(t_end=0.3, dt=0.01, cells=16, engine="serial", progress=False)
+    a = lcp_basal.sweep("trento-brittle-start", params, out=tmp_path / "a", batch=True, **kw)
+    b = lcp_basal.sweep("trento-brittle-start", params, out=tmp_path / "b", batch=False, **kw)
+    for name in ("h_final", "h_max", "surface_velocity_final", "max_surface_velocity",
+                 "t_floor", "steps", "final_mode", "status"):
+        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+    for key in a.member_key.values.ravel()[:3]:
+        ra, rb = member_result(tmp_path / "a", str(key)), member_result(tmp_path / "b", str(key))
+        assert "batch" in ra.settings and "batch" not in rb.settings      # it did batch
+        for name in ("h", "surface_velocity", "discharge", "basal_shear_rate", "e", "d"):
+            np.testing.assert_array_equal(getattr(ra, name), getattr(rb, name), err_msg=name)
