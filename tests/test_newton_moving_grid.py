@@ -183,22 +183,11 @@ def test_a_bypass_plateau_is_labelled_bypass_by_newton():
 
 
 def random_step(rng, *, fragile, floor, from_rest, walls):
-    """A MovingGridStep with random (valid) numbers for the given structure."""
-    N = int(rng.integers(8, 40))
-    tpc = rng.uniform(0.2, 0.6)
-    tpe = tpc if fragile else tpc + rng.uniform(1e-3, 0.3)
-    tt = rng.uniform(0.0, 1.5 * tpe)
-    theta = math.atan(tt)
-    h_n = 0.0 if from_rest else 10.0 ** rng.uniform(-3, 0)
-    v_n = np.zeros(N) if from_rest else rng.uniform(0.0, 2.0, N) * (1 - np.arange(N) / N)
-    dt = 10.0 ** rng.uniform(-4, -1)
-    H = (h_n if h_n > 0 else 0.01) * rng.uniform(1.0, 5.0) if floor else None
-    scale = max(h_n, 1e-3)
-    return MovingGridStep(v_n, h_n, dt, tan_theta=tt, g_perp=9.81 * math.cos(theta),
-                          tan_phi_c=tpc, tan_phi_e=tpe, chi=rng.uniform(0.3, 2.0),
-                          D=10.0 ** rng.uniform(-3, -1),
-                          wall=rng.uniform(0.5, 10.0) if walls else 0.0, H=H,
-                          h_scale=scale, h_arrest=1e-3 * scale)
+    """A MovingGridStep with random (valid) numbers for the given structure, N in [8, 40)
+    (the generator of tests/test_moving_grid_kernel.py, without compiled kernels)."""
+    from test_moving_grid_kernel import random_step as kernel_random_step
+    return kernel_random_step(rng, fragile=fragile, floor=floor, from_rest=from_rest,
+                              walls=walls, N=int(rng.integers(8, 40)))[1]
 
 
 STRUCTURES = [dict(fragile=f, floor=fl, from_rest=r, walls=w)
