@@ -32,6 +32,8 @@ def numbers(v, name: str, what: str = "an array") -> np.ndarray:
     :class:`ProblemDataError` (numpy alone would read ``"1"`` as 1.0, ``None`` as NaN and drop
     the imaginary part of a complex number).
     """
+    if type(v) is np.ndarray and v.dtype == np.float64:
+        return v            # already real numbers: nothing to convert or refuse
     if v is None:
         raise ProblemDataError(f"{name} is required: pass {what} of numbers, not None")
     if isinstance(v, (str, bytes)):
@@ -60,11 +62,8 @@ def numbers(v, name: str, what: str = "an array") -> np.ndarray:
 def matrix(M, name: str, shape=None):
     """``M`` as a finite float ndarray or scipy CSR matrix, with a shape check (a scalar is a
     1x1 matrix)."""
-    if (type(M) is np.ndarray and M.dtype == np.float64 and M.ndim == 2
-            and (shape is None or M.shape == tuple(shape)) and np.isfinite(M).all()):
-        return M        # the common case, already what the checks below would return
-    import scipy.sparse as sp
-    if sp.issparse(M):
+    if type(M) is not np.ndarray and issparse(M):
+        import scipy.sparse as sp
         if M.dtype.kind not in "iuf":
             raise ProblemDataError(f"{name} must be a matrix of real numbers, got a sparse "
                                    f"matrix of dtype {M.dtype.name}")
@@ -77,7 +76,7 @@ def matrix(M, name: str, shape=None):
         data = M
     if M.ndim != 2:
         raise ProblemDataError(f"{name} must be a 2-D matrix, got an array of shape {M.shape}")
-    if not np.all(np.isfinite(data)):
+    if not np.isfinite(data).all():
         bad = int(np.size(data) - np.count_nonzero(np.isfinite(data)))
         raise ProblemDataError(f"{name} has {bad} entries that are NaN or infinite; every "
                                "entry of a matrix must be a finite number")
@@ -91,9 +90,6 @@ def vector(v, name: str, n: int, fill: float | None = None, finite: bool = True,
     """``v`` as a float vector of length ``n`` (a scalar is broadcast; a vector of another
     length is refused, never broadcast). ``allow_inf``: +1 allows ``+inf``, -1 ``-inf``
     (bounds); NaN is never allowed."""
-    if (type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1 and v.size == n
-            and np.isfinite(v).all()):
-        return v.copy()     # the common case (~1 us; the general checks cost ~10 us)
     if v is None:
         if fill is None:
             raise ProblemDataError(f"{name} is required")
