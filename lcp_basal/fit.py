@@ -516,18 +516,19 @@ def synthetic_observations(result, times, quantities=("h", "surface_velocity"), 
                                            np.ones(len(profile_depths)))
                                for t in profile_times))
     model = observe(result, clean, operator, dz)
-    series, profiles, k = [], [], 0
-    for s in clean.series:
-        v = model[k:k + s.t.size]
-        k += s.t.size
+    k = 0
+
+    def noisy(size):
+        """The next ``size`` model values with noise, and their uncertainties."""
+        nonlocal k
+        v = model[k:k + size]
+        k += size
         sig = noise * np.maximum(np.abs(v), 1e-3 * np.max(np.abs(v)) + 1e-300)
-        series.append(Series(s.name, s.t, v + sig * rng.standard_normal(v.size), sig))
-    for p in clean.profiles:
-        v = model[k:k + p.y.size]
-        k += p.y.size
-        sig = noise * np.maximum(np.abs(v), 1e-3 * np.max(np.abs(v)) + 1e-300)
-        profiles.append(ProfileData(p.t, p.y, v + sig * rng.standard_normal(v.size), sig))
-    return Observations(tuple(series), tuple(profiles))
+        return v + sig * rng.standard_normal(v.size), sig
+
+    series = tuple(Series(s.name, s.t, *noisy(s.t.size)) for s in clean.series)
+    profiles = tuple(ProfileData(p.t, p.y, *noisy(p.y.size)) for p in clean.profiles)
+    return Observations(series, profiles)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -838,14 +839,12 @@ def fit(scene, observations, params, *, start=None, bounds=None, formulation="mo
             "is not identifiable); fit grains.tan_phi_c, or make the bed brittle (bed.kind = "
             "'brittle' with a starting bed.tan_phi_e > tan_phi_c) if the data suggest an "
             "erosion threshold")
-    for key in (start or {}):
-        if key not in params:
-            raise SettingError(f"start gives {key!r}, which is not among params {list(params)}")
-    for key in (bounds or {}):
-        if key not in params:
-            raise SettingError(f"bounds give {key!r}, which is not among params {list(params)}")
-    x0 = np.array([float((start or {}).get(k, math.nan)) if k in (start or {})
-                   else _read_value(base, k) for k in params])
+    start, bounds = start or {}, bounds or {}
+    for what, given in (("start gives", start), ("bounds give", bounds)):
+        for key in given:
+            if key not in params:
+                raise SettingError(f"{what} {key!r}, which is not among params {list(params)}")
+    x0 = np.array([float(start[k]) if k in start else _read_value(base, k) for k in params])
     others0 = dict(zip(params, x0))
     why = _valid(base, params[0], x0[0], others0)
     if why is not None:
@@ -853,7 +852,7 @@ def fit(scene, observations, params, *, start=None, bounds=None, formulation="mo
     lo, hi = np.empty(len(params)), np.empty(len(params))
     for j, k in enumerate(params):
         others = {kk: vv for kk, vv in others0.items() if kk != k}
-        b = (bounds or {}).get(k)
+        b = bounds.get(k)
         if b is None:
             if x0[j] == 0.0:
                 raise SettingError(f"{k} starts at 0, so the default bounds (a factor 4 around "
