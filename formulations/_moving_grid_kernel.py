@@ -50,11 +50,12 @@ removing ``__pycache__/_moving_grid_kernel.*.nb?``.)
 from __future__ import annotations
 
 import math
-import threading
 import time
 from types import MappingProxyType, SimpleNamespace
 
 import numpy as np
+
+from lcp_basal import _compiled
 
 __all__ = ["get", "compile_stats", "numba_available", "Workspace", "PARAMS", "NP",
            "BATCH_CONSTANTS", "B_SOLVED", "B_PYTHON"]
@@ -1146,33 +1147,21 @@ _CALLED = ("_coefficients", "_scalars", "gamma_max", "forward", "back", "shear",
 
 
 # ---------------------------------------------------------------------------------------------
-# compilation (numba is imported on the first compiled step, never by ``import``)
-# The compiled code of these pure functions, per process: a code cache, not solver state (it
-# holds nothing of a problem or run and changes no result beyond round-off, which
-# tests/test_moving_grid_kernel.py bounds); tests/test_sessions.py lists these names.
-_STATS: dict = {}
-_BROKEN: list = []
-_COMPILED: list = []
-_LOCK = threading.Lock()
+# compilation (numba is imported on the first compiled step, never by ``import``; the loading,
+# the fallback and the compile statistics are lcp_basal._compiled.Kernel's, as for Lemke's
+# kernel and the verdict's)
 
 #: IEEE division (inf/nan as numpy) instead of Python's ZeroDivisionError check per division
 _JIT = MappingProxyType({"error_model": "numpy", "cache": True})
 _INLINE = MappingProxyType({"error_model": "numpy"})
 
 
-def _import_numba():
-    """The numba module or None (:func:`lcp_basal._compiled.numba`, shared by every kernel)."""
-    from lcp_basal import _compiled
-    return _compiled.numba()
-
-
 def numba_available() -> bool:
     """True if numba imports (imports it)."""
-    return _import_numba() is not None
+    return _compiled.numba() is not None
 
 
-def _build():
-    numba = _import_numba()
+def _build(numba):
     from numba.extending import register_jitable
     t0 = time.perf_counter()
     g = globals()
@@ -1187,9 +1176,8 @@ def _build():
     _warm(ns)
     stats = [compiled[k].stats for k in _FUNCTIONS]
     hits = sum(sum(s.cache_hits.values()) for s in stats)
-    _STATS.update(numba=numba.__version__, seconds=time.perf_counter() - t0, cache=True,
-                  cache_hit=bool(hits), cache_path=stats[0].cache_path)
-    return ns
+    return ns, dict(numba=numba.__version__, seconds=time.perf_counter() - t0, cache=True,
+                    cache_hit=bool(hits), cache_path=stats[0].cache_path)
 
 
 def _warm(ns):
@@ -1216,43 +1204,23 @@ def _warm(ns):
     ns.absmax(vn)
 
 
+#: The compiled kernels (a namespace of this module's functions), built on the first compiled
+#: step: a code cache, not solver state (it holds nothing of a problem or run and changes no
+#: result beyond round-off, which tests/test_moving_grid_kernel.py bounds).
+KERNELS = _compiled.Kernel("the moving-grid kernels", None, build=_build, owner="moving_grid",
+                           fallback="the numpy reference runs instead")
+
+
 def get(kind: str = "auto"):
     """The compiled kernels (a namespace of the functions of this module), or ``None`` for the
     numpy reference path: ``"python"`` always, ``"auto"`` when numba is missing or cannot
     compile them (said once, with a warning), ``"numba"`` raises ``ImportError`` then."""
-    if kind == "python":
-        return None
-    if _COMPILED:
-        return _COMPILED[0]
-    if _import_numba() is None:
-        if kind == "numba":
-            raise ImportError("numba is not importable")
-        return None
-    if _BROKEN:
-        if kind == "numba":
-            raise ImportError(f"numba cannot compile the moving-grid kernels here: {_BROKEN[0]}")
-        return None
-    with _LOCK:
-        if _COMPILED:
-            return _COMPILED[0]
-        try:
-            ns = _build()
-        except Exception as exc:  # noqa: BLE001 - a numba that cannot compile: numpy, once said
-            _BROKEN.append(f"{type(exc).__name__}: {exc}")
-            if kind == "numba":
-                raise ImportError(f"numba cannot compile the moving-grid kernels here: "
-                                  f"{_BROKEN[0]}") from exc
-            import warnings
-            warnings.warn(f"moving_grid: numba cannot compile the step's kernels "
-                          f"({_BROKEN[0]}); the numpy reference runs instead", RuntimeWarning,
-                          stacklevel=3)
-            return None
-        _COMPILED.append(ns)
-        return ns
+    ns, _ = KERNELS.get(kind)
+    return ns
 
 
 def compile_stats() -> dict:
     """How the compiled kernels were obtained in this process: ``seconds`` (compiling or
     loading from numba's on-disk cache, and a first call of each), ``cache``, ``cache_hit``,
     ``cache_path``, ``numba`` (version); empty before the first compiled step."""
-    return dict(_STATS)
+    return KERNELS.stats()

@@ -72,13 +72,20 @@ class Kernel:
         numba ``njit`` options (default :data:`JIT`).
     owner : str
         Who uses the kernel, for the warning when it cannot compile (``"lemke"``).
+    build : callable, optional
+        Instead of ``signature``/``warmup``/``prepare``: ``build(numba) -> (compiled, stats)``
+        makes the compiled object (e.g. a namespace of several functions, as the moving grid's
+        kernels) and the :meth:`stats` to report. ``function`` may then be ``None`` (the
+        caller's own numpy path stands for the Python one).
+    fallback : str
+        What the warning says runs when the kernel cannot compile.
     """
 
-    def __init__(self, name, function, signature, warmup, prepare=None, options=JIT,
-                 owner="lcp_basal"):
+    def __init__(self, name, function, signature=None, warmup=None, prepare=None, options=JIT,
+                 owner="lcp_basal", build=None, fallback="it runs in Python"):
         self.name, self.function, self.signature = name, function, signature
         self._warmup, self._prepare, self._options = warmup, prepare, dict(options)
-        self.owner = owner
+        self.owner, self._build, self._fallback = owner, build, fallback
         self._lock = threading.Lock()
         self._compiled = None
         self._stats: dict = {}
@@ -108,7 +115,7 @@ class Kernel:
                 raise ImportError(f"numba cannot compile {self.name} here: "
                                   f"{self._broken}") from exc
             warnings.warn(f"{self.owner}: numba {numba().__version__} cannot compile "
-                          f"{self.name} ({self._broken}); it runs in Python", RuntimeWarning,
+                          f"{self.name} ({self._broken}); {self._fallback}", RuntimeWarning,
                           stacklevel=3)
             return self.function, "python"
 
@@ -118,6 +125,10 @@ class Kernel:
                 return self._compiled
             t0 = time.perf_counter()
             nb = numba()
+            if self._build is not None:
+                fn, self._stats = self._build(nb)
+                self._compiled = fn
+                return fn
             if self._prepare is not None:
                 self._prepare(nb)
             try:

@@ -79,7 +79,7 @@ def test_the_batch_needs_the_compiled_kernels(monkeypatch):
         simulate_batch(["columbia-decelerating"], kernel="python")
     from lcp_basal.errors import SolverUnavailable
     from lcp_basal_formulations import _moving_grid_kernel as K
-    monkeypatch.setattr(K, "_COMPILED", [])
+    monkeypatch.setattr(K.KERNELS, "_compiled", None)
     monkeypatch.setattr(_compiled, "_MODULE", [None])
     with pytest.raises(SolverUnavailable, match=r"pip install lcp_basal\[numba\]"):
         simulate_batch(["columbia-decelerating"], t_end=0.01)

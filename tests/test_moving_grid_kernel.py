@@ -174,7 +174,7 @@ def test_python_path_and_missing_compiler(monkeypatch):
     form = MovingGrid(cells=16, kernel="python")
     step = form.pose(sc, form.initial_state(sc), 0.005, 0.005)
     assert not step.compiled
-    monkeypatch.setattr(K, "_COMPILED", [])
+    monkeypatch.setattr(K.KERNELS, "_compiled", None)
     monkeypatch.setattr(_compiled, "_MODULE", [None])
     auto = MovingGrid(cells=16)
     step = auto.pose(sc, auto.initial_state(sc), 0.005, 0.005)
@@ -208,9 +208,9 @@ def test_round_off_stagnation_keeps_a_point_past_the_sign_change():
     assert enum_mod._stagnated(hn, 0.9, 0.95) is None          # far nearer h_n, outside it
 
 
-#: The compiled code of the kernel module, per process (numba, the compiled namespace, how it
-#: was obtained, why it could not be): code caches holding nothing of a problem or a run.
-KERNEL_CODE_CACHES = {"_STATS", "_BROKEN", "_COMPILED"}
+#: Module-level code caches allowed in the kernel module: none (its compiled namespace is the
+#: lcp_basal._compiled.Kernel instance KERNELS, which holds nothing of a problem or a run).
+KERNEL_CODE_CACHES: set = set()
 
 
 def test_no_module_state_in_the_kernel_module_and_the_batch():
