@@ -12,7 +12,7 @@
     lcp-basal scenes
     lcp-basal list
     lcp-basal figures [--out DIR] [--quick]
-    lcp-basal bench [--quick] [--out DIR]
+    lcp-basal bench [--quick] [--out DIR] [--workers N]
 
 ``run`` without a scene runs the default scene, ``parez-brittle-start``. It streams the run
 into ``DIR/result.nc`` as it goes (written in ``DIR.tmp-<pid>-<random>`` and renamed into place
@@ -94,6 +94,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="short cases, tight time budgets (about a minute; for CI)")
     b.add_argument("--out", default="lcp-basal-bench",
                    help="output directory (default: ./lcp-basal-bench)")
+    b.add_argument("--workers", type=int, default=None,
+                   help="worker processes for the benchmark's independent units, each "
+                        "measured inside its own process (default: the CPUs available; "
+                        "1: everything in this process)")
     return p
 
 
@@ -384,7 +388,7 @@ def _figures(args) -> int:
 
 def _bench(args) -> int:
     from .bench import run
-    summary = run(args.out, quick=args.quick, progress=print)
+    summary = run(args.out, quick=args.quick, progress=print, workers=args.workers)
     print(f"bench ({'quick' if args.quick else 'full'}) done in {summary['elapsed_s']:.0f} s; "
           f"report: {args.out}/report.md")
     for t in summary["targets"]:

@@ -923,12 +923,13 @@ def _interrupted(stop):
         stop.signal = signal.SIGINT
 
 
-def _run_serial(todo, finish, failed, stop):
+def _run_serial(todo, finish, failed, stop, fn=None):
+    fn = fn or _member_task
     for task in todo:
         if stop.signal is not None:
             break
         try:
-            out = _member_task(task)
+            out = fn(task)
         except KeyboardInterrupt:
             _interrupted(stop)
             break
@@ -938,7 +939,12 @@ def _run_serial(todo, finish, failed, stop):
         finish(out)
 
 
-def _run_processes(todo, workers, finish, failed, stop):
+def _run_processes(todo, workers, finish, failed, stop, fn=None):
+    """Run ``fn(task)`` (default: a sweep member, :func:`_member_task`; any module-level
+    function of a picklable dict) for every task on ``workers`` processes, calling
+    ``finish(out)`` or ``failed(task, exc)`` in this process as each ends; an interrupt stops
+    submitting and waits for the tasks in flight (a second one stops at once)."""
+    fn = fn or _member_task
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     n = min(workers, len(todo)) or 1
     ex = ProcessPoolExecutor(max_workers=n, initializer=_ignore_sigint)
@@ -952,7 +958,7 @@ def _run_processes(todo, workers, finish, failed, stop):
         while queue or pending:
             while queue and len(pending) < window and stop.signal is None:
                 task = queue.pop()
-                pending[ex.submit(_member_task, task)] = task
+                pending[ex.submit(fn, task)] = task
             if stop.signal is not None and not graceful:
                 graceful = True
                 queue.clear()
@@ -1010,8 +1016,9 @@ def _dask_client(scheduler, workers, connect_timeout):
     return client, None
 
 
-def _run_dask(client, todo, finish, failed, stop):
-    futures = {client.submit(_member_task, t, key=f"lcp_basal-member-{t['key']}", pure=False): t
+def _run_dask(client, todo, finish, failed, stop, fn=None):
+    fn = fn or _member_task
+    futures = {client.submit(fn, t, key=f"lcp_basal-member-{t['key']}", pure=False): t
                for t in todo}
     pending = dict(futures)
     try:

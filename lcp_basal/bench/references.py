@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .cases import Case, exact_values, keys, values
 
-__all__ = ["reference", "references"]
+__all__ = ["reference", "references", "compute", "cached", "keep"]
 
 
 def _plan(case: Case, quick: bool) -> dict:
@@ -49,19 +49,39 @@ def converged(case: Case, quick: bool = False) -> dict:
     return out
 
 
-def reference(case: Case, quick: bool = False, cache: Path | None = None) -> dict:
-    """Reference values of ``case``: ``{"values": {q: v}, "uncertainty": {q: u},
-    "source": {q: "exact" | "converged run"}}``."""
-    key = json.dumps({"case": case.key, "t_end": case.t_end, "times": list(case.times),
-                      **_plan(case, quick)}, sort_keys=True)
-    store = {}
+def _key(case: Case, quick: bool) -> str:
+    return json.dumps({"case": case.key, "t_end": case.t_end, "times": list(case.times),
+                       **_plan(case, quick)}, sort_keys=True)
+
+
+def _store(cache) -> dict:
     if cache is not None and Path(cache).exists():
         try:
-            store = json.loads(Path(cache).read_text(encoding="utf-8"))
+            return json.loads(Path(cache).read_text(encoding="utf-8"))
         except (OSError, ValueError):
-            store = {}
-    if key in store:
-        return store[key]
+            pass
+    return {}
+
+
+def cached(case: Case, quick: bool = False, cache: Path | None = None) -> dict | None:
+    """The reference of ``case`` kept in ``cache`` by an earlier run, or ``None``."""
+    return _store(cache).get(_key(case, quick))
+
+
+def keep(case: Case, quick: bool, cache: Path, value: dict) -> None:
+    """Add the reference ``value`` of ``case`` to ``cache`` (written whole, atomically)."""
+    store = _store(cache)
+    store[_key(case, quick)] = value
+    path = Path(cache)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(store, indent=1, sort_keys=True), encoding="utf-8")
+    tmp.replace(path)
+
+
+def compute(case: Case, quick: bool = False) -> dict:
+    """Reference values of ``case``, computed (no cache): ``{"values": {q: v},
+    "uncertainty": {q: u}, "source": {q: "exact" | "converged run"}}``."""
     exact = exact_values(case)
     want = set(keys(case))
     missing = sorted(want - set(exact))
@@ -76,12 +96,18 @@ def reference(case: Case, quick: bool = False, cache: Path | None = None) -> dic
     if case.key == "stop":  # how far the model's arrest is from the approximation (5.22)
         from .cases import stopping_of
         src["t_a_approximation"] = float(stopping_of(case.get_scene()).t_a)
-    out = {"values": vals, "uncertainty": unc, "source": src}
-    if cache is not None:
-        store[key] = out
-        Path(cache).parent.mkdir(parents=True, exist_ok=True)
-        Path(cache).write_text(json.dumps(store, indent=1, sort_keys=True), encoding="utf-8")
-    return out
+    return {"values": vals, "uncertainty": unc, "source": src}
+
+
+def reference(case: Case, quick: bool = False, cache: Path | None = None) -> dict:
+    """Reference values of ``case`` (:func:`compute`), from ``cache`` when an earlier run kept
+    them there, else computed and kept."""
+    got = cached(case, quick, cache)
+    if got is None:
+        got = compute(case, quick)
+        if cache is not None:
+            keep(case, quick, cache, got)
+    return got
 
 
 def references(case_list, quick: bool = False, cache: Path | None = None) -> dict:

@@ -55,15 +55,14 @@ import numpy as np
 
 from . import floor as floor_mod
 from . import plots, profiles, tables
-from .breakdown import breakdown
 from .cases import cases as all_cases
-from .prediction import study
 from .pairs import LEVELS
 from .pairs import pairs as benchmarked_pairs
-from .references import references
+from . import references as references_mod
 from .report import markdown
-from .scaling import QUICK_SIZES, SIZES, scaling
-from .sweep import Budget, adaptive_paths, cost_runs, levels, warm_variants, work_precision
+from .scaling import QUICK_SIZES, SIZES
+from . import units
+from .sweep import _say
 
 __all__ = ["run", "QUICK", "FULL", "SWEEPS"]
 
@@ -123,12 +122,17 @@ def machine() -> dict:
 
 
 def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None, pairs=None,
-        sweeps=None) -> dict:
+        sweeps=None, workers=None) -> dict:
     """Run the benchmark and write its files into ``out``; returns the summary (tables).
 
     ``cases`` (keys), ``pairs`` (``(formulation, solver)``) and ``sweeps`` (of :data:`SWEEPS`)
-    restrict the run to a subset (module docstring); ``None``: everything."""
+    restrict the run to a subset (module docstring); ``None``: everything. ``workers``: worker
+    processes for the independent units of the run (:mod:`lcp_basal.bench.units`; default:
+    the CPUs this process may use, as :func:`lcp_basal.sweep`); 1 runs everything in this
+    process."""
+    from lcp_basal.sweep import _workers
     t_start = time.perf_counter()
+    workers = _workers(workers)
     cfg = QUICK if quick else FULL
     sweeps = tuple(SWEEPS if sweeps is None else sweeps)
     unknown = sorted(set(sweeps) - set(SWEEPS))
@@ -159,42 +163,31 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
         if bad:
             raise ValueError(f"unknown cases {bad}; valid: {', '.join(sorted(known))}")
         case_list = tuple(c for c in case_list if c.key in set(cases))
-    refs = references(case_list, quick, cache=out / "references.json")
+    refs = _references(case_list, quick, out / "references.json", workers)
     say("references ready")
-    budget = Budget(cfg["run_budget"], cfg["pair_budgets"], cfg.get("case_budgets"))
-    recs = []
-    if "level" in sweeps:
-        recs += levels(working, case_list, refs, budget, quick=quick, progress=progress)
-    if "cost" in sweeps:
-        recs += cost_runs(working, case_list, refs, budget, repeats=cfg["repeats"],
-                          progress=progress)
-    if "warm" in sweeps:
-        warm_cases = case_list[:1] if quick else case_list
-        recs += warm_variants(working, warm_cases, refs, budget, progress=progress)
-    if "path" in sweeps:
-        recs += work_precision(working, case_list, refs, budget, quick=quick,
-                               progress=progress, repeats=cfg["repeats"])
-    if "adaptive" in sweeps:
-        recs += adaptive_paths(working, case_list, refs, budget, quick=quick,
-                               progress=progress, repeats=cfg["repeats"])
-    sc_recs, sc_notes = [], {}
-    if "scaling" in sweeps:
-        sc_recs, sc_notes = scaling(working, quick=quick, budget=cfg["scaling_budget"],
-                                    max_step=cfg["max_step"], progress=progress)
-    split, pred = [], {"agreement": [], "breakdown": []}
-    if "breakdown" in sweeps:
-        bd_pairs = [p for p in working if not quick or p in QUICK_BREAKDOWN]
-        split = breakdown(bd_pairs, steps=5 if quick else 60, budget=cfg["run_budget"])
-    if "prediction" in sweeps:
-        pred = study(case_list[:1] if quick else case_list, steps=5 if quick else 60)
-    generic_rows, generic_summary = [], []
-    if "generic" in sweeps:
-        from . import generic
-        generic_rows, generic_summary = generic.run(quick, progress=progress)
-    compiled_rows = []
-    if "compiled" in sweeps:   # issue 15: the compiled exact route and batched columns
-        from . import compiled
-        compiled_rows = compiled.run(quick, progress=progress)
+    # the sweeps: independent units (a pair's sweep, a section) on the sweep engine's
+    # processes, every measurement taken inside the unit's process (lcp_basal.bench.units)
+    todo = units.plan(sweeps, working, case_list, quick, cfg, refs)
+    say(f"{len(todo)} units on {workers} worker{'s' if workers > 1 else ''}")
+
+    def done(unit):
+        for rec in unit["records"]:
+            _say(progress, rec)
+
+    outs = units.execute(todo, workers, on_done=done)
+    outs = [outs[u["key"]] for u in todo]
+    recs = units.order(outs, sweeps, working, case_list)
+    sc_recs = [r for r in recs if r.sweep == "scaling"]
+    recs = [r for r in recs if r.sweep != "scaling"]
+    sc_notes = {}
+    for o in outs:
+        if o["kind"] == "scaling":
+            sc_notes.update(o["notes"])
+    single = {o["kind"]: o["rows"] for o in outs if o["kind"] in units.SINGLE}
+    split = single.get("breakdown", [])
+    pred = single.get("prediction", {"agreement": [], "breakdown": []})
+    generic_rows, generic_summary = single.get("generic", ([], []))
+    compiled_rows = single.get("compiled", [])
     say("breakdown done")
     floors1 = {N: floor_mod.measure_floor(N) for N in sizes}
     keys = [c.key for c in case_list]
@@ -249,6 +242,19 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=1),
                                       encoding="utf-8")
     return summary
+
+
+def _references(case_list, quick: bool, cache: Path, workers: int) -> dict:
+    """The references of every case (:mod:`lcp_basal.bench.references`): those kept in
+    ``cache`` by an earlier run, the others computed as units (in parallel) and kept."""
+    refs = {c.key: references_mod.cached(c, quick, cache) for c in case_list}
+    missing = [c for c in case_list if refs[c.key] is None]
+    if missing:
+        outs = units.execute(units.reference_units(missing, quick), workers)
+        for c in missing:
+            refs[c.key] = outs[f"ref-{c.key}"]["rows"]
+            references_mod.keep(c, quick, cache, refs[c.key])
+    return refs
 
 
 def _write_steps(path: Path, records) -> None:
