@@ -961,42 +961,9 @@ def _batch_block(C, tt, gp, dt, h, e, d, u, Kg, eta, P, rtol, max_secant, roundo
     guesses = np.empty(K)
     for j in range(Ka):
         k = idx[j]
-        hn = h[k]
-        tpc, tpe, chi, D, wall, H, h_scale = C[k, 0], C[k, 1], C[k, 2], C[k, 3], C[k, 4], \
-            C[k, 5], C[k, 6]
-        has_floor = not math.isnan(H)
-        # MovingGrid.pose / _thickness_guess
-        change = dt * (e[k] - d[k])
-        h_guess = hn + max(min(change, 0.25 * hn), -0.25 * hn)
-        h_arrest = 1e-3 * min(D, chi * D, hn)
-        # MovingGridStep.__init__ and bind (absmax: NaN if any velocity is)
-        g = gp[k]
-        G = g * (tt[k] - tpc)
-        U = max(math.nan if vnan[j] else vmax[j], abs(G) * dt, g * (tpe - tpc) * dt)
-        if not (U > 0.0 and math.isfinite(U)):
-            U = 1.0
-        free_rate = tpe == tpc and not has_floor
-        thin_max = max(hn - h_arrest, 0.0) / (dt * U)
-        Pk = P[k]
-        Pk[I_N] = N
-        Pk[I_DETA] = 1.0 / N
-        Pk[I_HN] = hn
-        Pk[I_DT] = dt
-        Pk[I_G] = G
-        Pk[I_GP] = g
-        Pk[I_WALL] = wall
-        Pk[I_VISC] = chi * D * math.sqrt(g)
-        Pk[I_GMC] = (tpe - tpc) / (chi * D)
-        Pk[I_H] = H
-        Pk[I_ELL] = max(hn, h_scale)
-        Pk[I_HARR] = h_arrest
-        Pk[I_U] = U
-        Pk[I_HSC] = h_scale
-        Pk[I_REST] = 0.0
-        Pk[I_FREE] = 1.0 if free_rate else 0.0
-        Pk[I_FLOOR] = 1.0 if has_floor else 0.0
-        Pk[I_LB] = -thin_max
-        Pk[I_UB] = thin_max
+        # MovingGrid.pose, MovingGridStep.__init__ and bind (absmax: NaN if any velocity is)
+        h_guess = _pose(P[k], N, dt, h[k], e[k], d[k], tt[k], gp[k], C[k],
+                        math.nan if vnan[j] else vmax[j])
         guesses[k] = h_guess
         code[k] = B_SOLVED
     cpT = np.empty((N, Ka))
@@ -1120,6 +1087,46 @@ def _batch_block(C, tt, gp, dt, h, e, d, u, Kg, eta, P, rtol, max_secant, roundo
         rel[k] = abs(h[k] - hn) / hn if hint else 0.0
 
 
+def _pose(Pk, N, dt, hn, e, d, tt, g, Ck, vmax):
+    """``MovingGrid.pose`` of a step from a layer ``hn > 0`` (its ``_thickness_guess``, the
+    arrest thickness) and ``MovingGridStep.__init__`` / ``bind``: the step's numbers into
+    ``Pk`` (the layout of :data:`PARAMS`), with the same operations in the same order;
+    ``Ck`` holds the column's :data:`BATCH_CONSTANTS`, ``vmax`` is ``max |v^n|``. Returns the
+    predicted thickness ``h_guess``."""
+    tpc, tpe, chi, D, wall, H, h_scale = Ck[0], Ck[1], Ck[2], Ck[3], Ck[4], Ck[5], Ck[6]
+    has_floor = not math.isnan(H)
+    # MovingGrid.pose / _thickness_guess
+    change = dt * (e - d)
+    h_guess = hn + max(min(change, 0.25 * hn), -0.25 * hn)
+    h_arrest = 1e-3 * min(D, chi * D, hn)
+    G = g * (tt - tpc)
+    U = max(vmax, abs(G) * dt, g * (tpe - tpc) * dt)
+    if not (U > 0.0 and math.isfinite(U)):
+        U = 1.0
+    free_rate = tpe == tpc and not has_floor
+    thin_max = max(hn - h_arrest, 0.0) / (dt * U)
+    Pk[I_N] = N
+    Pk[I_DETA] = 1.0 / N
+    Pk[I_HN] = hn
+    Pk[I_DT] = dt
+    Pk[I_G] = G
+    Pk[I_GP] = g
+    Pk[I_WALL] = wall
+    Pk[I_VISC] = chi * D * math.sqrt(g)
+    Pk[I_GMC] = (tpe - tpc) / (chi * D)
+    Pk[I_H] = H
+    Pk[I_ELL] = max(hn, h_scale)
+    Pk[I_HARR] = h_arrest
+    Pk[I_U] = U
+    Pk[I_HSC] = h_scale
+    Pk[I_REST] = 0.0
+    Pk[I_FREE] = 1.0 if free_rate else 0.0
+    Pk[I_FLOOR] = 1.0 if has_floor else 0.0
+    Pk[I_LB] = -thin_max
+    Pk[I_UB] = thin_max
+    return h_guess
+
+
 def _pack_rates(P, Kg, vn, vl, h, zt):
     """The rates of :func:`pack` (``zt = z[N:]``), ``vl = v_{N-1}`` of the sweep at ``h``."""
     U, dt, hn = P[I_U], P[I_DT], P[I_HN]
@@ -1136,14 +1143,150 @@ def _pack_rates(P, Kg, vn, vl, h, zt):
         zt[2] = phi / U
 
 
+#: Why :func:`chunk` stopped before the end of its steps: it ran them all; a start from rest
+#: (``h^n = 0`` and driven); the compiled search left the step undecided (the Python search
+#: decides); a velocity or a residual that is not finite.
+C_DONE, C_START, C_UNDECIDED, C_NAN = 0, 1, 2, 3
+#: The per-step state scalars of :func:`chunk` (``st``), in this order.
+CHUNK_STATE = ("h", "e", "d", "surface_velocity", "discharge", "basal_shear_rate",
+               "max_shear_rate")
+
+
+def chunk(Ck, tts, gps, times, j0, j1, st, ua, ya, ub, yb, Kg, eta, P, S, z, out, rtol,
+          max_secant, roundoff, mode_tol, tol, rec_f, rec_i, rec_m, rec_s, hint):
+    """The fixed steps ``times[j0 - 1] -> times[j0] -> ... -> times[j1 - 1]`` of one column,
+    each exactly as the compiled per-step route takes it (``MovingGrid.pose``, ``enumeration``'s
+    bypass test and secant search :func:`thickness`, the core's residual check
+    :func:`residuals` -- the very function the verdict calls on this route --, and
+    ``MovingGrid._read_compiled``: ``settle``, the mode label, :func:`profile`), or a step at
+    rest and not driven as ``Formulation.advance`` takes it; the same operations in the same
+    order, so the numbers are those of the per-step route to the bit.
+
+    It does not judge: each step's scaled residual goes to its record (``rec_f[i, 8]``) and the
+    time loop applies the core's verdict to them afterwards (:func:`lcp_basal.verdict.accepts`;
+    it re-runs the chunk up to a rejected step, which the per-step route then takes). It stops
+    before a step it cannot take. Returns ``(i, reason, swapped)``: ``i`` steps taken,
+    ``reason`` one of :data:`C_START`, :data:`C_UNDECIDED`, :data:`C_NAN` (:data:`C_DONE`
+    after all), ``swapped`` True when the last state is in ``ub, yb`` (else ``ua, ya``).
+
+    ``Ck``: the column's :data:`BATCH_CONSTANTS`; ``tts, gps``: ``tan theta`` and ``g_perp``
+    at each step's middle (one entry: the same for every step); ``st``: the state's
+    :data:`CHUNK_STATE` (updated); ``ua, ya``: its profile ``u, y`` (``N + 1`` nodes),
+    ``ub, yb`` the buffers of the next one (the two swap at every step solved); ``hint =
+    (has_hint, rel_change)``: ``MovingGrid.warm_start``'s hint after the last step that solved
+    (updated). Records per step: ``rec_f[i]`` the
+    StepBuffer row (t, h, u(0), q, gamma_b, max shear rate, e, d, residual, complementarity,
+    setup 0, solve time left to the caller), ``rec_i[i] = (evaluations, solves)``,
+    ``rec_m[i]`` the mode (codes of :func:`thickness`, 5 = rest), ``rec_s[i]`` 2 (solved) or 3
+    (taken by the formulation: ``none``).
+    """
+    N = ua.size - 1
+    swapped = False
+    inf = math.inf
+    tpe = Ck[1]
+    H, h_scale = Ck[5], Ck[6]
+    has_floor = not math.isnan(H)
+    snap = max(tol, 1e-12)
+    const = tts.size == 1
+    for i in range(j1 - j0):
+        j = j0 + i
+        t_new = times[j]
+        dt = t_new - times[j - 1]
+        tt = tts[0] if const else tts[i]
+        g = gps[0] if const else gps[i]
+        hn = st[0]
+        row = rec_f[i]
+        if hn == 0.0:
+            if tt > tpe:       # a start from rest: the per-step route takes it
+                return i, C_START, swapped
+            # Formulation.advance: the column stays at rest, moved to t_new
+            row[0], row[1], row[2], row[3] = t_new, hn, st[3], st[4]
+            row[4], row[5], row[6], row[7] = st[5], st[6], 0.0, 0.0
+            row[8], row[9], row[10], row[11] = 0.0, 0.0, 0.0, 0.0
+            st[1], st[2] = 0.0, 0.0
+            rec_i[i, 0], rec_i[i, 1] = 0, 0
+            rec_m[i], rec_s[i] = 5, 3
+            continue
+        vn = ua[:N]
+        vmax = absmax(vn)
+        if vmax != vmax:
+            return i, C_NAN, swapped
+        guess = _pose(P, N, dt, hn, st[1], st[2], tt, g, Ck, vmax)
+        free_rate = P[I_FREE] != 0.0
+        nz = N + (1 if free_rate else (2 if not has_floor else 3))
+        zz = z[:nz]
+        m, hz, evals = thickness(P, Kg, vn, S, guess, rtol, max_secant, roundoff, mode_tol, zz)
+        if m == UNDECIDED:
+            return i, C_UNDECIDED, swapped
+        # the core's residual check (its verdict on it is the caller's)
+        residuals(P, Kg, vn, zz, out)
+        res, comp = out[4], out[2]
+        if not res < inf:
+            return i, C_NAN, swapped
+        # MovingGrid._read_compiled: settle (exact), the label, the profile
+        U = P[I_U]
+        if free_rate:
+            hnew = hn + dt * U * zz[N]
+        else:
+            hnew = hn + dt * U * (zz[N] - zz[N + 1])
+        ell_h = max(hn, hnew, h_scale)
+        if has_floor and abs(hnew - H) <= snap * ell_h:
+            hnew = H
+        if abs(hnew - hn) <= 1e-12 * ell_h:
+            hnew = hn
+        if hnew <= P[I_HARR] * (1.0 + 1e-6):
+            hnew = 0.0
+        if m == ENTRAIN or m == DETRAIN:
+            if hnew <= 0.0:
+                m = 5
+            else:
+                sc = snap * max(hn, hnew, h_scale)
+                dh = hnew - hn
+                if has_floor and hnew >= H - sc:
+                    m = FLOOR
+                elif dh > sc:
+                    m = ENTRAIN
+                elif dh < -sc:
+                    m = DETRAIN
+                else:
+                    m = BYPASS
+        un, yn = ub, yb
+        if hnew == 0.0:
+            m = 5
+            e_new, d_new = 0.0, hn / dt
+            for k in range(N + 1):
+                un[k] = 0.0
+                yn[k] = eta[k] * 0.0
+            gb, smax, q = 0.0, 0.0, 0.0
+        else:
+            e_new = max(hnew - hn, 0.0) / dt
+            d_new = max(hn - hnew, 0.0) / dt
+            gb, sm, q = profile(P, Kg, vn, zz, hnew, eta, un, yn)
+            smax = max(sm, gb)
+        ua, ub, ya, yb = ub, ua, yb, ya
+        swapped = not swapped
+        st[0], st[1], st[2], st[3] = hnew, e_new, d_new, un[0]
+        st[4], st[5], st[6] = q, gb, smax
+        row[0], row[1], row[2], row[3] = t_new, hnew, un[0], q
+        row[4], row[5], row[6], row[7] = gb, smax, e_new, d_new
+        row[8], row[9], row[10], row[11] = res, comp, 0.0, 0.0
+        rec_i[i, 0], rec_i[i, 1] = evals, 1
+        rec_m[i], rec_s[i] = m, 2
+        # FixedSteps: MovingGrid.warm_start's hint after every step that solved
+        has = hnew > 0.0 and hn > 0.0
+        hint[0] = 1.0 if has else 0.0
+        hint[1] = abs(hnew - hn) / hn if has else 0.0
+    return j1 - j0, C_DONE, swapped
+
+
 #: the entry points (compiled) and the functions they call (registered as jitable)
 _FUNCTIONS = ("forward", "back", "shear", "reduced", "bypass", "secant", "residuals",
-              "pack", "thickness", "profile", "absmax", "batch_step")
+              "pack", "thickness", "profile", "absmax", "batch_step", "chunk")
 _CALLED = ("_coefficients", "_scalars", "gamma_max", "forward", "back", "shear",
            "reduced", "bypass", "secant", "pack", "thickness", "residuals", "profile",
            "absmax", "forward_many", "back_many", "thickness_many",
            "_residual_tail", "residuals_many", "profile_many", "_pack_rates", "_batch_block",
-           "v0_many")
+           "v0_many", "_pose")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1202,6 +1345,20 @@ def _warm(ns):
     ns.shear(P, K, vn, 0.1, 0.01)
     ns.forward(P, K, vn, S, 0.01)
     ns.absmax(vn)
+    # one step of a chunk, at rest and not driven, and one from a layer
+    Ck = np.array((0.5, 0.6, 0.5, 0.001, 0.0, math.nan, 0.001))
+    tts, gps, times = np.array((0.4,)), np.array((9.8,)), np.array((0.0, 0.01, 0.02))
+    ua, ub = np.full(N + 1, 0.1), np.empty(N + 1)
+    ya, yb = np.linspace(0.0, 0.01, N + 1), np.empty(N + 1)
+    ua[N] = 0.0
+    st = np.array((0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    rec_f, rec_i = np.empty((2, 12)), np.empty((2, 2), dtype=np.int64)
+    rec_m, rec_s = np.empty(2, dtype=np.int8), np.empty(2, dtype=np.int8)
+    for h0 in (0.0, 0.01):
+        st[0] = h0
+        ns.chunk(Ck, tts, gps, times, 1, 3, st, ua, ya, ub, yb, K, np.linspace(0.0, 1.0, N + 1),
+                 np.zeros(NP), np.empty((3, N)), np.empty(N + 3), np.empty(5), 4e-15, 3, 1e-10,
+                 1e-11, 1e-9, rec_f, rec_i, rec_m, rec_s, np.zeros(2))
 
 
 #: The compiled kernels (a namespace of this module's functions), built on the first compiled

@@ -99,6 +99,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -627,6 +628,11 @@ class MovingGrid(Formulation):
         reference of this module (``"python"``), or compiled when numba is importable
         (``"auto"``). The two agree to round-off (``tests/test_moving_grid_kernel.py``); the
         compiled kernels are :mod:`lcp_basal_formulations._moving_grid_kernel`.
+    chunked : bool
+        On the compiled route with ``enumeration`` and fixed steps, let the time loop take
+        runs of consecutive steps in one compiled call (:meth:`fixed_chunks`; the same numbers
+        to the bit, ``tests/test_chunks.py``); ``False`` takes every step through ``pose``,
+        the solver and ``read``.
     """
 
     name = "moving_grid"
@@ -634,6 +640,7 @@ class MovingGrid(Formulation):
     default_solver = "enumeration"
     cells: int = 200
     kernel: str = "auto"
+    chunked: bool = True
 
     def __post_init__(self):
         if isinstance(self.cells, bool) or not isinstance(self.cells, (int, np.integer)) \
@@ -643,6 +650,8 @@ class MovingGrid(Formulation):
             raise SettingError(f"moving_grid kernel = {self.kernel!r}; choose 'auto' (numba "
                                "when it is installed), 'numba' or 'python' (the numpy "
                                "reference)")
+        if not isinstance(self.chunked, (bool, np.bool_)):
+            raise SettingError(f"moving_grid chunked = {self.chunked!r} must be True or False")
 
     def _kernels(self):
         """The compiled kernels for this run's steps, or None (the numpy reference)."""
@@ -794,6 +803,24 @@ class MovingGrid(Formulation):
             return {"rel_change": abs(state.h - previous.h) / previous.h}
         return None
 
+    def fixed_chunks(self, scene, solver, session):
+        """A runner of consecutive fixed steps in one compiled call for the time loop
+        (:class:`lcp_basal.stepping.FixedSteps`; see :class:`_Chunks`), or None where the
+        steps must go one by one: the numpy reference (``kernel="python"``), ``chunked =
+        False``, a solver other than ``enumeration`` itself with its prediction, or a
+        subclass that changes how a step is posed, read or hinted (its methods must see every
+        step)."""
+        from lcp_basal.solvers.enumeration import Enumeration
+        own = all(getattr(type(self), m) is getattr(MovingGrid, m)
+                  for m in ("pose", "read", "advance", "warm_start", "_read_compiled",
+                            "_thickness_guess"))
+        if not (self.chunked and own and type(solver) is Enumeration and solver.predict):
+            return None
+        kernels = self._kernels()
+        if kernels is None:
+            return None
+        return _Chunks(self, scene, solver, kernels)
+
     # -- adaptive steps (lcp_basal.stepping) -------------------------------------------------
     def extrapolate(self, scene, start: State, fine: State, coarse: State) -> State | None:
         """The Richardson combination ``2 fine - coarse`` of two backward-Euler solutions of
@@ -891,6 +918,96 @@ class MovingGrid(Formulation):
         else:  # a mode this formulation does not know: no function
             return None
         return min(terms) / ref
+
+
+class _Chunks:
+    """Consecutive fixed steps of one run in one compiled call (:func:`_moving_grid_kernel.chunk`:
+    pose, ``enumeration``'s compiled search, the core's residual check with the function the
+    verdict calls on this route, read), for the time loop, which decides every chunk and
+    judges every step of it (:class:`lcp_basal.stepping.FixedSteps`). Holds the run's buffers
+    (one runner per run, made by :meth:`MovingGrid.fixed_chunks`).
+
+    The numbers are the compiled per-step route's to the bit. Timing: the steps of a chunk are
+    not timed one by one; every step that solved records the wall time of the whole chunk
+    (its pose, search, residual check and read, and the chunk's own set-up) divided by the
+    number of those steps as its ``solve_time``, and ``setup_time = 0``.
+    """
+
+    #: the kernel's mode and status codes by name
+    MODES = ("?", "bypass", "floor", "entrain", "detrain", "rest")
+    STATUSES = ("?", "?", "solved", "none")
+    REASONS = ("done", "start from rest", "undecided", "not finite")
+
+    def __init__(self, form, scene, solver, kernels):
+        from lcp_basal.solvers.enumeration import _ROUNDOFF
+        N = form.cells
+        self.cells, self.k, self.scene = N, kernels, scene
+        H = scene.H
+        # MovingGrid.pose's numbers of the scene (kernel.BATCH_CONSTANTS)
+        self.C = np.array((scene.tan_phi_c, scene.tan_phi_e, scene.grains.chi, scene.grains.D,
+                           scene.wall_coefficient, math.nan if H is None else H,
+                           min(scene.grains.D, H or math.inf)))
+        self.settings = (solver.rtol, solver.max_secant, _ROUNDOFF, solver.mode_tol,
+                         solver.tol)
+        # a constant inclination is evaluated once (the same call, the same number)
+        self.constant = len(scene.protocol.schedule) == 1
+        if self.constant:
+            self.tts = np.array((scene.tan_theta(0.0),))
+            self.gps = np.array((scene.g_perp(0.0),))
+        self.Kg, self.eta = _kernel_grid(N), _nodes(N)
+        self.ua, self.ub = np.empty(N + 1), np.empty(N + 1)
+        self.ya, self.yb = np.empty(N + 1), np.empty(N + 1)
+        self.P, self.S = np.zeros(_kernel.NP), np.empty((3, N))
+        self.z, self.out = np.empty(N + 3), np.empty(5)
+        self.st, self.hint = np.empty(len(_kernel.CHUNK_STATE)), np.zeros(2)
+
+    def take(self, state: State, times, j0: int, j1: int):
+        """The steps to ``times[j0]``, ..., ``times[j1 - 1]`` from ``state`` (at
+        ``times[j0 - 1]``), up to the first the kernel cannot take: a
+        :class:`lcp_basal.stepping.StepBlock`, unjudged."""
+        from lcp_basal.stepping import StepBlock
+        t0 = time.perf_counter()
+        scene, n = self.scene, j1 - j0
+        if self.constant:
+            tts, gps = self.tts, self.gps
+        else:   # at each step's middle, as MovingGrid.pose samples it
+            t = times[j0 - 1:j1]
+            mids = (t[1:] - 0.5 * (t[1:] - t[:-1])).tolist()
+            tts = np.array([scene.tan_theta(x) for x in mids])
+            gps = np.array([scene.g_perp(x) for x in mids])
+        st = self.st
+        st[:] = (state.h, state.e, state.d, state.surface_velocity, state.discharge,
+                 state.basal_shear_rate, state.max_shear_rate)
+        self.ua[:] = state.u
+        self.ya[:] = state.y
+        rows = np.empty((n, 12))
+        ints = np.empty((n, 2), dtype=np.int64)
+        modes, stats = np.empty(n, dtype=np.int8), np.empty(n, dtype=np.int8)
+        hint = self.hint
+        hint[:] = 0.0
+        rtol, max_secant, roundoff, mode_tol, tol = self.settings
+        m, reason, swapped = self.k.chunk(
+            self.C, tts, gps, times, j0, j1, st, self.ua, self.ya, self.ub, self.yb, self.Kg,
+            self.eta, self.P, self.S, self.z, self.out, rtol, max_secant, roundoff, mode_tol,
+            tol, rows, ints, modes, stats, hint)
+        rows, ints, modes, stats = rows[:m], ints[:m], modes[:m], stats[:m]
+        state_after, solved_any = None, False
+        if m:
+            u, y = (self.ub, self.yb) if swapped else (self.ua, self.ya)
+            state_after = State(t=float(times[j0 + m - 1]), h=float(st[0]), y=y.copy(),
+                                u=u.copy(), e=float(st[1]), d=float(st[2]),
+                                mode=self.MODES[modes[m - 1]],
+                                surface_velocity=float(st[3]), discharge=float(st[4]),
+                                basal_shear_rate=float(st[5]), max_shear_rate=float(st[6]),
+                                data=None)
+            solved = ints[:, 1] > 0
+            n_solved = int(np.count_nonzero(solved))
+            solved_any = n_solved > 0
+            if solved_any:   # the chunk's time, spread evenly over its solved steps
+                rows[solved, 11] = (time.perf_counter() - t0) / n_solved
+        warm = {"rel_change": float(hint[1])} if hint[0] else None
+        return StepBlock(rows, ints, modes, self.MODES, stats, self.STATUSES, state_after,
+                         warm, solved_any, self.REASONS[reason])
 
 
 def first_step_thickness(tan_theta, g_perp, tan_phi_c, tan_phi_e, chi, D, dt) -> float:

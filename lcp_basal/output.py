@@ -129,6 +129,17 @@ class Stream:
         if self.buffer.full or time.monotonic() - self._last_flush > self._flush_seconds:
             self.flush()
 
+    def extend(self, block) -> None:
+        """Record the steps of a :class:`lcp_basal.stepping.StepBlock` (consecutive steps taken
+        in one chunk), writing chunks when due as :meth:`append` does."""
+        a = 0
+        while a < block.n:
+            b = min(block.n, a + self.buffer.capacity - self.buffer.n)
+            self.buffer.extend(block, a, b)
+            a = b
+            if self.buffer.full or time.monotonic() - self._last_flush > self._flush_seconds:
+                self.flush()
+
     def profile(self, state) -> None:
         """Save the profile of ``state`` (written with the next chunk)."""
         self._profiles.append((float(state.t), float(state.h), np.array(state.y, dtype=float),

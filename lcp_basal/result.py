@@ -144,6 +144,29 @@ class StepBuffer:
         # counted last: an interrupt inside this method leaves the row unrecorded, not half-made
         self.n = i + 1
 
+    def extend(self, block, start: int = 0, stop: int | None = None) -> None:
+        """Record the steps ``start:stop`` of a :class:`lcp_basal.stepping.StepBlock` (rows
+        already in this buffer's layout; its mode and status codes are translated into this
+        buffer's tables, new labels numbered in order of appearance as :meth:`append` would)."""
+        stop = block.n if stop is None else stop
+        m = stop - start
+        i = self.n
+        if i + m > self.capacity:
+            if not self.grow:
+                raise IndexError("StepBuffer is full; flush it first")
+            self._resize(max(2 * self.capacity, i + m))
+        self._f[i:i + m] = block.rows[start:stop]
+        self._i[i:i + m] = block.ints[start:stop]
+        for col, codes, names, table in ((0, block.modes, block.mode_names, self.codes["mode"]),
+                                         (1, block.statuses, block.status_names,
+                                          self.codes["status"])):
+            codes = codes[start:stop]
+            lookup = np.zeros(len(names), dtype=np.int8)
+            for c in dict.fromkeys(codes.tolist()):
+                lookup[c] = table.code(names[c])
+            self._c[i:i + m, col] = lookup[codes]
+        self.n = i + m
+
     def _resize(self, cap):
         for name in ("_f", "_i", "_c"):
             old = getattr(self, name)

@@ -26,7 +26,7 @@ from .result import (INITIAL_RECORD, NETCDF_NAME, Profile, Result, StepBuffer, f
                      memory_result)
 from .scene import Scene, get_scene
 from .solvers.base import WarmStart
-from .stepping import AdaptiveSteps, FixedSteps, StepFailure, time_grid
+from .stepping import AdaptiveSteps, FixedSteps, StepBlock, StepFailure, time_grid
 
 __all__ = ["simulate", "time_grid"]
 
@@ -187,8 +187,12 @@ def _run(scene, formulation, solver, t_end, dt, cells, save_times, formulation_o
                 failure = (str(exc), exc.diagnostics, state.t)
                 break
             state = new
-            sink.append(state, rec)
-            done += 1
+            if type(rec) is StepBlock:   # consecutive steps taken in one chunk
+                sink.extend(rec)
+                done += rec.n
+            else:
+                sink.append(state, rec)
+                done += 1
             if save:
                 sink.profile(state)
                 last_saved = done
@@ -261,6 +265,9 @@ class _MemorySink:
 
     def append(self, state, record):
         self.buffer.append(state, record)
+
+    def extend(self, block):
+        self.buffer.extend(block)
 
     def profile(self, state):
         self.profiles.append(Profile(state.t, state.h, np.array(state.y), np.array(state.u)))

@@ -9,6 +9,22 @@ Fixed steps (``simulate(..., dt=...)``)
 ``t_k = k dt`` with the protocol's breakpoints and the save times inserted (:func:`time_grid`):
 one backward-Euler step per interval, unchanged from earlier versions.
 
+**Chunks of fixed steps.** A formulation may offer to take *consecutive* fixed steps in one
+compiled call (``fixed_chunks(scene, solver, session)``, e.g. ``moving_grid`` with its numba
+kernels and ``enumeration``): the per-step Python machinery (posing, the solver call, the
+verdict object, the read, the record) costs several times the compiled step itself at small
+``N``. The loop still owns the time: :meth:`FixedSteps.run` decides every chunk -- from the
+current state to the next landmark (a save time, a protocol breakpoint, the end), at most
+:data:`CHUNK_STEPS` steps and :data:`CHUNK_CELLS` cells times steps (so that an interrupt
+still stops within a fraction of a second) -- and applies the core's verdict to every step of
+it (:func:`lcp_basal.verdict.accepts` on the residuals the chunk computed with the core's own
+residual function; the tolerance is the solver's ``tol``, as for a single step). The steps up
+to the first one rejected are kept; any step the chunk does not finish (a rejected verdict,
+a start from rest, a search the compiled code leaves to the Python search, a non-finite
+number) is taken by the ordinary per-step path from the last accepted state, so that failures,
+their messages and the partial results are those of the per-step route. A chunk yields one
+:class:`StepBlock` of records. Adaptive steps never take chunks.
+
 Adaptive steps (``simulate(..., rtol=..., atol=...)``)
 -------------------------------------------------------
 **Step doubling with local extrapolation.** From the accepted state ``S`` at ``t`` the step of
@@ -84,6 +100,7 @@ or the last failed solve).
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, replace
 
@@ -91,7 +108,7 @@ import numpy as np
 
 from .errors import ConvergenceError
 
-__all__ = ["Event", "FixedSteps", "AdaptiveSteps", "StepFailure", "time_grid"]
+__all__ = ["Event", "FixedSteps", "AdaptiveSteps", "StepFailure", "StepBlock", "time_grid"]
 
 #: Safety factor and the limits of the step-size change per step.
 SAFETY, GROW_MAX, SHRINK_MIN = 0.9, 4.0, 0.2
@@ -107,6 +124,11 @@ START_FAILURES = 4
 MIN_STEP = 1e-18
 #: The ``after`` of a located switch until the step past it is accepted.
 PENDING = "?"
+#: Most fixed steps in one chunk, and most cells times steps (N = 200: 1000 steps, about 15 ms;
+#: N = 1e5: 20 steps, about 40 ms): an interrupt is seen between chunks.
+CHUNK_STEPS, CHUNK_CELLS = 1000, 2_000_000
+#: Most ordinary steps taken before a chunk is tried again after one that took no step.
+CHUNK_BACKOFF = 64
 
 
 @dataclass(frozen=True)
@@ -212,8 +234,54 @@ class _Taker:
         return rec
 
 
+class StepBlock:
+    """Consecutive fixed steps taken in one chunk (see the module docstring): their records
+    in the layout of :class:`~lcp_basal.result.StepBuffer` and the state after the last.
+
+    Attributes
+    ----------
+    n : int
+        Steps recorded.
+    rows : ndarray, shape (n, 12)
+        Per step: ``t, h, surface_velocity, discharge, basal_shear_rate, max_shear_rate, e,
+        d, residual, complementarity, setup_time, solve_time`` (SI units).
+    ints : ndarray of int64, shape (n, 2)
+        Per step: ``iterations, solves``.
+    modes, statuses : ndarray of int8, shape (n,)
+        Per step: codes into ``mode_names`` and ``status_names``.
+    state : State or None
+        The state after the last step (None when ``n = 0``).
+    warm : object
+        The formulation's warm-start hint after the last step that solved.
+    solved_any : bool
+        True when a step of the block solved (else ``warm`` means nothing).
+    reason : str
+        Why the chunk ended (``"done"``, or the step it left to the per-step path).
+    """
+
+    def __init__(self, rows, ints, modes, mode_names, statuses, status_names, state, warm,
+                 solved_any, reason):
+        self.n = int(rows.shape[0])
+        self.rows, self.ints = rows, ints
+        self.modes, self.mode_names = modes, tuple(mode_names)
+        self.statuses, self.status_names = statuses, tuple(status_names)
+        self.state, self.warm, self.solved_any = state, warm, solved_any
+        self.reason = reason
+
+    @property
+    def residual(self) -> np.ndarray:
+        """The core's scaled residual of every step (0 for a step without a solve)."""
+        return self.rows[:, 8]
+
+    @property
+    def solved(self) -> np.ndarray:
+        """True for the steps posed to the solver."""
+        return self.ints[:, 1] > 0
+
+
 class FixedSteps:
-    """One backward-Euler step per interval of :func:`time_grid` (the default)."""
+    """One backward-Euler step per interval of :func:`time_grid` (the default), in chunks
+    where the formulation offers them (module docstring)."""
 
     adaptive = False
 
@@ -222,19 +290,69 @@ class FixedSteps:
         self.n_steps = len(self.times) - 1
         self._save = {int(np.argmin(np.abs(self.times - s))) for s in save_times
                       if 0.0 < s <= t_end}
+        # the step indices a chunk ends at: every landmark and the end
+        self._marks = sorted({int(np.argmin(np.abs(self.times - s))) for s in landmarks
+                              if 0.0 < s <= t_end} | {self.n_steps})
         self.events = []
         self.bar_total, self.bar_unit = self.n_steps, "step"
 
     def run(self, form, scene, state, sessions, solve_step):
-        """Yield ``(state, record, save)`` per step; raises :class:`StepFailure`."""
+        """Yield ``(state, record, save, steps)`` per step, or per chunk of steps (``record``
+        a :class:`StepBlock`, ``steps`` its length); raises :class:`StepFailure`."""
         taker = _Taker(form, scene, sessions, solve_step)
         warm = None
-        for k in range(1, self.n_steps + 1):
+        chunks, tol = self._chunks(form, scene, sessions)
+        limit = 0 if chunks is None else max(1, min(CHUNK_STEPS, CHUNK_CELLS // chunks.cells))
+        wait, backoff = 0, 1
+        k = 1
+        while k <= self.n_steps:
+            if chunks is not None and wait == 0:
+                stop = min(self._marks[bisect.bisect_left(self._marks, k)], k + limit - 1)
+                block = self._chunk(chunks, state, k, stop + 1, tol)
+                if block.n:
+                    k += block.n
+                    state = block.state
+                    if block.solved_any:
+                        warm = block.warm
+                    backoff = 1
+                    yield state, block, (k - 1) in self._save, block.n
+                    if block.reason == "done":
+                        continue
+                else:   # nothing taken: the ordinary path for a while
+                    wait, backoff = backoff, min(2 * backoff, CHUNK_BACKOFF)
+                if k > self.n_steps:  # pragma: no cover - a chunk stops before the end only
+                    break             # on a step it leaves to the per-step path
             new = taker.take(state, float(self.times[k]), warm)
             if taker.solves:
                 warm = form.warm_start(new, state)
             yield new, taker.record(), k in self._save, 1
             state = new
+            k += 1
+            wait = max(wait - 1, 0)
+
+    @staticmethod
+    def _chunks(form, scene, sessions):
+        """The formulation's chunk runner for this run and the verdict's tolerance, or
+        ``(None, None)`` (every step the ordinary way)."""
+        get = getattr(form, "fixed_chunks", None)
+        if get is None or None not in sessions:
+            return None, None
+        solver, session = sessions[None]
+        chunks = get(scene, solver, session)
+        return (chunks, solver.tol) if chunks is not None else (None, None)
+
+    def _chunk(self, chunks, state, k0, k1, tol) -> StepBlock:
+        """The steps ``k0 .. k1 - 1`` taken in one chunk, up to the first the core's verdict
+        rejects (that step and the rest are left to the per-step path)."""
+        from .verdict import accepts
+        block = chunks.take(state, self.times, k0, k1)
+        ok = accepts(block.residual, tol) | ~block.solved
+        if not ok.all():
+            r = int(np.flatnonzero(~ok)[0])
+            # the chunk from the same state, to just before the rejected step (the same numbers)
+            block = chunks.take(state, self.times, k0, k0 + r)
+            block.reason = "rejected"
+        return block
 
 
 class AdaptiveSteps:
