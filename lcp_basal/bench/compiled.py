@@ -3,14 +3,25 @@
 with ``N``, where the time goes, and what ``simulate_batch`` costs per column-step.
 
 Every cost is a multiple of the gtsv floor of the same ``N`` measured in the same process just
-before (:mod:`lcp_basal.bench.floor`), timed as the rest of the benchmark times it:
+before (:mod:`lcp_basal.bench.floor`):
 
-* ``exact``: :func:`lcp_basal.bench.runner.run` (the public :func:`lcp_basal.simulate` loop,
-  a step timed from the start of ``pose`` to the end of ``read``, the core's residual check
-  included), the median over the steps, on the five benchmark cases at ``N = 200`` (their
-  ``dt0``) and on the scaling case (``columbia-decelerating``, ``dt = 5 ms``, every step
-  detrains) from ``N = 200`` to ``1e5``; ``kernel = "numba"`` (compiled) and ``"python"``
-  (the numpy reference), with the evaluations of ``g(h)`` per step;
+* ``exact-loop`` (``route`` ``chunked`` or ``per-step``): the public :func:`lcp_basal.simulate`
+  as a user calls it, not instrumented, timed whole. The cost of a step is the *marginal* one,
+  ``(W_n - W_1)/(n - 1)`` from the wall times of an ``n``-step and a one-step run (so the
+  run's fixed cost -- the scene, the plugins, the initial state, assembling the result -- is
+  left out, and everything a step costs is in: pose, search, the core's residual check and
+  verdict, read, the loop's bookkeeping and the record), the median of a few repeats. The
+  ``chunked`` route is the default (the loop hands the compiled kernel runs of consecutive
+  steps, :mod:`lcp_basal.stepping`); ``per-step`` is ``MovingGrid(chunked=False)``. On the five
+  benchmark cases at ``N = 200`` (their ``dt0``, ``t_end`` and save times) and on the scaling
+  case (``columbia-decelerating``, ``dt = 5 ms``, every step detrains) from ``N = 200`` to
+  ``1e5``. ``whole_call`` is the whole ``n``-step call over ``n``.
+* ``exact``: :func:`lcp_basal.bench.runner.run` (the benchmark's runner: an instrumented
+  formulation times each step from the start of ``pose`` to the end of ``read``, the core's
+  residual check included; an instrumented subclass sees every step, so this is the per-step
+  route), the median over the steps, on the same cases and sizes; ``kernel = "numba"``
+  (compiled) and ``"python"`` (the numpy reference), with the evaluations of ``g(h)`` per
+  step;
 * ``breakdown``: :func:`lcp_basal.bench.breakdown.breakdown` of the two kernels (pose, the
   solver's own work, the core's residual check, read, the loop's bookkeeping);
 * ``batch``: :func:`lcp_basal.simulate_batch` of ``K`` variants of the scaling case (``chi``
@@ -32,8 +43,8 @@ import time
 
 import numpy as np
 
-__all__ = ["run", "exact_rows", "breakdown_rows", "batch_rows", "compile_row", "QUICK_SIZES",
-           "SIZES"]
+__all__ = ["run", "loop_rows", "exact_rows", "breakdown_rows", "batch_rows", "compile_row",
+           "QUICK_SIZES", "SIZES"]
 
 SIZES = (200, 1000, 10_000, 100_000)
 QUICK_SIZES = (200, 1000)
@@ -76,8 +87,58 @@ def exact_rows(quick: bool = False, progress=None) -> list[dict]:
     return rows
 
 
+def loop_rows(quick: bool = False, progress=None, repeats: int | None = None) -> list[dict]:
+    """The ``exact-loop`` rows: the marginal cost of a step through the public loop, chunked
+    and per step (module docstring)."""
+    from .cases import cases
+    from .floor import measure_floor
+    import lcp_basal
+    repeats = (2 if quick else 5) if repeats is None else repeats
+    runs = [(c.key, c.get_scene(), 200, c.dt0, c.t_end, c.times) for c in cases(quick)]
+    for N in QUICK_SIZES if quick else SIZES:
+        # (enough steps that the marginal cost is not the noise of a few: at N = 1e5, 12
+        # steps gave 3.5-5.8 floors, 30 steps 3.1-3.4)
+        n = 200 if N <= 1000 else (60 if N <= 10_000 else 30)
+        if quick:
+            n = min(n, 40)
+        runs.append(("scaling", lcp_basal.get_scene(_SCENE), N, _DT, n * _DT, ()))
+    rows = []
+    for key, scene, N, dt, t_end, times in runs:
+        for route in ("chunked", "per-step"):
+            opts = {"kernel": "numba", "chunked": route == "chunked"}
+
+            def wall(t):
+                t0 = time.perf_counter()
+                res = lcp_basal.simulate(scene, "moving_grid", "enumeration", cells=N, dt=dt,
+                                         t_end=t, save_times=tuple(s for s in times if s <= t),
+                                         formulation_options=opts, progress=False, throw=False)
+                return time.perf_counter() - t0, res
+
+            wall(dt)  # warm: the kernels loaded, the grid constants of N cached
+            costs, wholes = [], []
+            for _ in range(repeats):
+                fl = measure_floor(N, repeats=15 if N < 10_000 else 31).median
+                w1, _ = wall(dt)
+                wn, res = wall(t_end)
+                n = res.status.size
+                costs.append((wn - w1) / max(n - 1, 1) / fl)
+                wholes.append(wn / n / fl)
+            solved = np.asarray(res.solves) > 0
+            rows.append({"section": "exact-loop", "case": key, "kernel": "numba",
+                         "route": route, "N": N, "K": 1, "steps": n, "floor_us": fl * 1e6,
+                         "cost": float(np.median(costs)), "cost_min": float(np.min(costs)),
+                         "cost_max": float(np.max(costs)), "solve": math.nan,
+                         "evaluations": float(np.mean(res.iterations[solved])),
+                         "kernel_only": math.nan, "whole_call": float(np.median(wholes)),
+                         "ok": bool(res.success),
+                         "note": "" if res.success else res.message[:160]})
+            _say(progress, rows[-1])
+    return rows
+
+
 def _row(section, case, rec, kernel) -> dict:
-    return {"section": section, "case": case, "kernel": kernel, "N": rec.N, "K": 1,
+    return {"section": section, "case": case, "kernel": kernel, "route": "per-step",
+            "N": rec.N, "K": 1,
             "steps": rec.steps, "floor_us": rec.floor * 1e6, "cost": rec.cost_ratio,
             "solve": rec.solve_ratio, "evaluations": rec.iterations_mean,
             "kernel_only": math.nan, "whole_call": math.nan, "ok": rec.ok,
@@ -143,11 +204,12 @@ def compile_row() -> dict:
 def run(quick: bool = False, progress=None) -> list[dict]:
     """All the rows of this section."""
     first = compile_row()
-    return ([first] + exact_rows(quick, progress) + breakdown_rows(quick)
-            + batch_rows(quick, progress))
+    return ([first] + loop_rows(quick, progress) + exact_rows(quick, progress)
+            + breakdown_rows(quick) + batch_rows(quick, progress))
 
 
 def _say(progress, row):
     if progress is not None:
         progress(f"compiled {row['section']:13s} {row['case']:12s} {row['kernel']:6s} "
+                 f"{row.get('route', ''):9s} "
                  f"N={row['N']:<6d} K={row['K']:<5d} cost={row['cost']:.2f} floors")
