@@ -3,6 +3,13 @@ benchmark's own runner (:func:`lcp_basal.bench.runner.run`: the gtsv floor measu
 process right before each run, the step timed from ``pose`` to ``read``, the median over the
 steps posed to a solver).
 
+``python benchmarks/issue15_costs.py --exact`` instead prints where a step of the exact pair
+(moving_grid + enumeration, compiled) goes at N = 200 on the per-step route (pose, the
+solver's own work, the core's residual check, read, the loop's bookkeeping:
+:func:`lcp_basal.bench.breakdown.breakdown`) and what a step costs through the public
+``simulate``, chunked and per step (:func:`lcp_basal.bench.compiled.loop_rows`), about a
+minute.
+
 Run: ``python benchmarks/issue15_costs.py [--out DIR]`` (about 5 minutes). Prints one line per
 run and a markdown table of the medians over the benchmark's five cases (``default`` dt, N =
 200; the OSQP route also at N = 50, 1000, 10^4 on ``columbia``). The one-call runs are preceded
@@ -72,9 +79,38 @@ def main(out: Path, sizes=(50, 1000, 10_000)):
         print(f"| {N} | {r:.1f} | {fl * 1e6:.3g} |")
 
 
+def exact():
+    """The exact pair's per-step breakdown and its cost through the loop (module docstring)."""
+    from lcp_basal.bench.breakdown import breakdown
+    from lcp_basal.bench.compiled import loop_rows
+    for r in breakdown([("moving_grid", "enumeration")], steps=200):
+        print("per-step route, columbia-decelerating, N = 200 (floors): "
+              + ", ".join(f"{k} {v:.2f}" for k, v in r.items()
+                          if isinstance(v, float)), flush=True)
+    print("\n| case | N | chunked | per-step | evaluations |\n|---|---|---|---|---|")
+    rows = loop_rows(False)
+    for r in rows:
+        if r["route"] != "chunked":
+            continue
+        o = next(x for x in rows if x["route"] == "per-step" and x["case"] == r["case"]
+                 and x["N"] == r["N"])
+        print(f"| {r['case']} | {r['N']} | {r['cost']:.2f} | {o['cost']:.2f} | "
+              f"{r['evaluations']:.2f} |")
+    for r in rows:
+        if "slope" in r:
+            print(f"log-log slope of the seconds per step over N ({r['route']}): "
+                  f"{r['slope']:.3f}")
+            break
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="lcp-basal-issue15")
+    ap.add_argument("--exact", action="store_true",
+                    help="only the exact pair's breakdown and loop cost (about a minute)")
     a = ap.parse_args()
-    Path(a.out).mkdir(parents=True, exist_ok=True)
-    main(Path(a.out))
+    if a.exact:
+        exact()
+    else:
+        Path(a.out).mkdir(parents=True, exist_ok=True)
+        main(Path(a.out))

@@ -15,7 +15,8 @@ before (:mod:`lcp_basal.bench.floor`):
   steps, :mod:`lcp_basal.stepping`); ``per-step`` is ``MovingGrid(chunked=False)``. On the five
   benchmark cases at ``N = 200`` (their ``dt0``, ``t_end`` and save times) and on the scaling
   case (``columbia-decelerating``, ``dt = 5 ms``, every step detrains) from ``N = 200`` to
-  ``1e5``. ``whole_call`` is the whole ``n``-step call over ``n``.
+  ``1e5``. ``whole_call`` is the whole ``n``-step call over ``n``; ``slope`` (the scaling
+  rows) the log-log slope of the seconds per step against ``N`` (1: linear).
 * ``exact``: :func:`lcp_basal.bench.runner.run` (the benchmark's runner: an instrumented
   formulation times each step from the start of ``pose`` to the end of ``read``, the core's
   residual check included; an instrumented subclass sees every step, so this is the per-step
@@ -133,6 +134,14 @@ def loop_rows(quick: bool = False, progress=None, repeats: int | None = None) ->
                          "ok": bool(res.success),
                          "note": "" if res.success else res.message[:160]})
             _say(progress, rows[-1])
+    for route in ("chunked", "per-step"):
+        sc = [r for r in rows if r["case"] == "scaling" and r["route"] == route]
+        if len(sc) >= 2:   # the log-log slope of the seconds per step against N
+            x = np.log([r["N"] for r in sc])
+            y = np.log([r["cost"] * r["floor_us"] for r in sc])
+            slope = float(np.polyfit(x, y, 1)[0])
+            for r in sc:
+                r["slope"] = slope
     return rows
 
 
