@@ -13,6 +13,18 @@ def _rows(dicts, cols):
     return [[d.get(c, "") for c in cols] for d in dicts]
 
 
+def _parallel(s: dict) -> list:
+    """The sentence on the units and workers of the run (``lcp_basal.bench.units``)."""
+    par = s.get("parallel")
+    if not par:
+        return []
+    wall, total = par["wall_s"], par["units_wall_s"]
+    return [f"The sweeps ran as {par['units']} independent units on {par['workers']} worker "
+            f"process{'es' if par['workers'] > 1 else ''} (`units.csv`): {wall:.0f} s of wall "
+            f"time for {total:.0f} s of units' wall time ({total / wall:.2f}x). Every run was "
+            "timed, and its floor measured, in the process that ran it.", ""]
+
+
 def markdown(s: dict) -> str:
     """The report of a :func:`lcp_basal.bench.suite.run` summary."""
     m = s["machine"]
@@ -25,7 +37,7 @@ def markdown(s: dict) -> str:
            f"scipy {m.get('scipy')}, casadi {m.get('casadi')}, osqp {m.get('osqp')}, "
            f"cvxpy {m.get('cvxpy')}, clarabel {m.get('clarabel')}; lcp_basal at "
            f"`{m.get('git', '?')}`. "
-           f"Elapsed {s.get('elapsed_s', math.nan):.0f} s.", "",
+           f"Elapsed {s.get('elapsed_s', math.nan):.0f} s.", "", *_parallel(s),
            "All costs are multiples of the gtsv floor (one `scipy.linalg.lapack.dgtsv` solve of "
            "the same N) measured in the same process just before each run; a step's cost is "
            "its wall time from `pose` to `read` (formulation included), median over the steps "

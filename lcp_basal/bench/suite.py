@@ -29,6 +29,8 @@ drift over the run says how much the machine's load moved); then the files:
 ``compiled.csv``       the compiled exact route against the numpy reference (cost per
                        step, N = 200 to 1e5, breakdown) and simulate_batch per column-step
                        (:mod:`lcp_basal.bench.compiled`, issue 15)
+``units.csv``          the run's independent units (:mod:`lcp_basal.bench.units`): what
+                       each ran, in which worker process, its wall and CPU times
 ``report.md``          all the tables, with the machine and the date
 ``wp_<case>.png``      work-precision diagram per case
 ``profiles.png``       Dolan--More performance profiles, ``scaling.png`` cost versus N
@@ -174,7 +176,9 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
         for rec in unit["records"]:
             _say(progress, rec)
 
+    t_units = time.perf_counter()
     outs = units.execute(todo, workers, on_done=done)
+    units_wall = time.perf_counter() - t_units
     outs = [outs[u["key"]] for u in todo]
     recs = units.order(outs, sweeps, working, case_list)
     sc_recs = [r for r in recs if r.sweep == "scaling"]
@@ -213,6 +217,9 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
         "generic": generic_rows,
         "generic_summary": generic_summary,
         "compiled": compiled_rows,
+        "units": units.table(outs),
+        "parallel": {"workers": workers, "units": len(outs), "wall_s": units_wall,
+                     "units_wall_s": sum(o["wall_time"] for o in outs)},
     }
     sc_rows, slopes = tables.scaling_table(sc_recs, sc_notes, floor_s)
     summary["scaling"] = sc_rows
@@ -224,7 +231,7 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
     _write_steps(out / "steps.npz", all_recs)
     for name in ("floors", "costs", "warm", "profiles", "scaling", "work_precision",
                  "adaptive", "targets", "breakdown", "prediction_agreement",
-                 "prediction_breakdown", "generic", "generic_summary", "compiled"):
+                 "prediction_breakdown", "generic", "generic_summary", "compiled", "units"):
         tables.write_csv(out / f"{name}.csv", summary[name])
     figs = {}
     if {"path", "level", "adaptive"} & set(sweeps):

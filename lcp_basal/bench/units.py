@@ -28,8 +28,9 @@ from __future__ import annotations
 
 import math
 import os
+import time
 
-__all__ = ["plan", "run_unit", "execute", "order"]
+__all__ = ["plan", "reference_units", "run_unit", "execute", "order", "table", "SINGLE", "KINDS"]
 
 #: The sections that run as one unit each, in the order of :data:`lcp_basal.bench.suite.SWEEPS`.
 SINGLE = ("breakdown", "prediction", "generic", "compiled")
@@ -107,7 +108,15 @@ def _warm_up(pair) -> None:
 
 def run_unit(task: dict) -> dict:
     """Run one unit (module level: picklable by reference for the process pool); returns
-    ``{"key", "kind", "pair", "records", "notes", "rows", "pid"}``."""
+    ``{"key", "kind", "pair", "records", "notes", "rows", "pid", "wall_time", "cpu_time"}``
+    (the unit's wall and process CPU times [s], warm-up included)."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    out = _run_unit(task)
+    out.update(wall_time=time.perf_counter() - w0, cpu_time=time.process_time() - c0)
+    return out
+
+
+def _run_unit(task: dict) -> dict:
     from . import sweep as sw
     from .sweep import Budget
     kind, pair, quick, cfg = task["kind"], task["pair"], task["quick"], task.get("cfg")
@@ -204,6 +213,16 @@ def execute(units, workers: int, on_done=None) -> dict:
         raise RuntimeError(f"benchmark unit {key} failed{more}: {type(exc).__name__}: "
                            f"{exc}") from exc
     return done
+
+
+def table(outputs) -> list:
+    """One row per unit: what it ran, in which process, its wall and CPU times [s]."""
+    rows = []
+    for o in outputs:
+        rows.append({"unit": o["key"], "kind": o["kind"], "pair": _name(o["pair"]),
+                     "pid": o["pid"], "runs": len(o["records"]),
+                     "wall_s": o["wall_time"], "cpu_s": o["cpu_time"]})
+    return rows
 
 
 def order(outputs, sweeps, working, case_list) -> list:
