@@ -4,6 +4,11 @@ The loop keeps only the current state (and the formulation's warm-start hints): 
 scalars go to compact arrays (:class:`~lcp_basal.result.StepBuffer`) or, with ``out=``, to the
 netCDF stream on disk (:mod:`lcp_basal.output`), so memory does not grow with the steps when
 streaming.
+
+With fixed steps the loop may take runs of consecutive steps in one compiled call where the
+formulation offers it (``moving_grid`` with numba and ``enumeration``; see
+:mod:`lcp_basal.stepping`): the same numbers, every step judged by the core, recorded as a
+block; such steps record the chunk's time spread evenly as their ``solve_time``.
 """
 
 from __future__ import annotations
