@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from . import registry
+import numpy as np
+
+from . import _thin_lane, registry
 from .errors import ConvergenceError, PluginError, ProblemDataError, SettingError
 from .problems import LCP, MCP, MLCP, QP, LinearMCP
 from .problems import checks
@@ -103,12 +105,16 @@ def solve(problem, solver="lemke", *, warm_start=None, throw: bool = False, **se
     check_problem(problem)
     sol = s.solve(problem, warm_start)
     if throw and not sol.status.ok:
-        res = sol.residuals
-        raise ConvergenceError(
-            f"solver {s.name!r} did not solve the {type(problem).__name__}: {sol.status.value} "
-            f"({sol.message}); natural-map residual {res.natural:.3g}",
-            diagnostics={"solution": sol, "status": sol.status.value, "message": sol.message})
+        raise _unsolved(s.name, type(problem).__name__, sol)
     return sol
+
+
+def _unsolved(solver_name: str, problem_name: str, sol) -> ConvergenceError:
+    res = sol.residuals
+    return ConvergenceError(
+        f"solver {solver_name!r} did not solve the {problem_name}: {sol.status.value} "
+        f"({sol.message}); natural-map residual {res.natural:.3g}",
+        diagnostics={"solution": sol, "status": sol.status.value, "message": sol.message})
 
 
 def solve_lcp(M, q, solver="lemke", *, x0=None, warm_start=None, throw: bool = False,
@@ -119,7 +125,20 @@ def solve_lcp(M, q, solver="lemke", *, x0=None, warm_start=None, throw: bool = F
     scalar fills every entry; a vector of another length is refused, never broadcast).
     Solvers: ``lemke`` (default, any matrix that Lemke handles), ``enumeration`` (n <= 12),
     ``casadi_newton``, and ``osqp``/``cvxpy`` for a symmetric positive semidefinite ``M``.
+
+    ``solve_lcp(M, q)`` with float64 ndarrays, ``lemke`` by name and no settings, ``x0`` or
+    warm start takes a thin lane (:mod:`lcp_basal._thin_lane`): the checks, the pivots and
+    the core's residual in one compiled call, then the core's verdict. Its results are those
+    of the general path bit for bit (only the timings differ); a problem it does not take,
+    bad data included, goes the general way.
     """
+    if (isinstance(solver, str) and solver == "lemke" and not settings and x0 is None
+            and warm_start is None and type(M) is np.ndarray and type(q) is np.ndarray):
+        sol = _thin_lane.solve(M, q, solver)
+        if sol is not None:
+            if throw and not sol.status.ok:
+                raise _unsolved(solver, "LCP", sol)
+            return sol
     return solve(LCP(M, q, x0=x0), solver, warm_start=warm_start, throw=throw, **settings)
 
 

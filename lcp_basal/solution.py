@@ -16,7 +16,7 @@ import numpy as np
 
 from .problems.residuals import Residuals
 
-__all__ = ["Status", "Solution"]
+__all__ = ["Status", "Solution", "new_solution", "new_residuals"]
 
 
 class Status(enum.Enum):
@@ -69,3 +69,33 @@ class Solution:
     residuals: Residuals | None = None
     info: dict = field(default_factory=dict)
     tol: float | None = None
+
+
+# -------------------------------------------------------------------------------------------
+# A frozen dataclass's __init__ sets each field through object.__setattr__ (1.3 us for the nine
+# fields of a Solution, 0.8 us for a Residuals: a tenth of a small problem's solve_lcp). The two
+# builders below fill the instance's __dict__ at once instead: the same object (equal, same
+# repr, picklable), for callers that pass every field (there is no __post_init__ to skip).
+_new = object.__new__
+_set = object.__setattr__
+
+
+def new_solution(z, status, message, iterations, setup_time, solve_time, residuals, info,
+                 tol) -> Solution:
+    """``Solution(z, status, ..., tol)`` with every field given, built without the dataclass
+    ``__init__`` (see above)."""
+    sol = _new(Solution)
+    _set(sol, "__dict__", {"z": z, "status": status, "message": message,
+                           "iterations": iterations, "setup_time": setup_time,
+                           "solve_time": solve_time, "residuals": residuals, "info": info,
+                           "tol": tol})
+    return sol
+
+
+def new_residuals(natural, feasibility, complementarity, equations, scaled) -> Residuals:
+    """``Residuals(natural, ..., scaled)``, built without the dataclass ``__init__``."""
+    res = _new(Residuals)
+    _set(res, "__dict__", {"natural": natural, "feasibility": feasibility,
+                           "complementarity": complementarity, "equations": equations,
+                           "scaled": scaled})
+    return res

@@ -41,9 +41,9 @@ from dataclasses import replace
 import numpy as np
 
 from .problems.residuals import Residuals, residuals_of
-from .solution import Solution, Status
+from .solution import Solution, Status, new_solution
 
-__all__ = ["VERDICT_TOL", "judge", "accepts", "certify_no_solution"]
+__all__ = ["VERDICT_TOL", "judge", "judge_solved", "accepts", "certify_no_solution"]
 
 #: The default verdict tolerance on the scaled natural-map residual.
 VERDICT_TOL = 1e-9
@@ -63,14 +63,7 @@ def judge(problem, sol, tol: float, solver_name: str = "solver"):
         bad = None
     status, message = claimed, sol.message
     if claimed is Status.SOLVED:
-        if bad is not None or not math.isfinite(res.scaled):
-            status = Status.REJECTED
-            message = (f"{solver_name} claimed solved, but its answer is "
-                       + (f"unusable ({bad})" if bad else "not finite"))
-        elif not res.scaled <= tol:
-            status = Status.REJECTED
-            message = (f"{solver_name} claimed solved, but the core's scaled residual "
-                       f"{res.scaled:.3g} exceeds tol = {tol:.3g} ({sol.message})")
+        status, message = judge_solved(res, tol, solver_name, sol.message, bad)
     elif claimed is Status.NO_SOLUTION:
         verdict, why = certify_no_solution(problem)
         if verdict is True:
@@ -88,10 +81,31 @@ def judge(problem, sol, tol: float, solver_name: str = "solver"):
     if claimed is not status:
         info["claimed"] = claimed.name.lower()
     if type(sol) is Solution:       # (dataclasses.replace costs 3 us, most of this function)
-        return Solution(sol.z, status, message, sol.iterations, sol.setup_time,
-                        sol.solve_time, res, info, float(tol))
+        return new_solution(sol.z, status, message, sol.iterations, sol.setup_time,
+                            sol.solve_time, res, info, float(tol))
     return replace(sol, status=status, message=message, residuals=res, tol=float(tol),
                    info=info)
+
+
+def judge_solved(res: Residuals, tol: float, solver_name: str, message: str,
+                 bad: str | None = None):
+    """``(status, message)``: the verdict on a claimed-solved answer whose residuals are
+    ``res`` (``bad``: why they could not be computed), the rule :func:`judge` applies, also
+    used as is by the thin lane of :func:`lcp_basal.solve_lcp` (which computes ``res`` with the
+    same compiled residual in the same call as the pivots)."""
+    if res.scaled <= tol and bad is None:     # (the common case first: finite and small)
+        return _SOLVED, message
+    if bad is not None or not math.isfinite(res.scaled):
+        return Status.REJECTED, (f"{solver_name} claimed solved, but its answer is "
+                                 + (f"unusable ({bad})" if bad else "not finite"))
+    if not res.scaled <= tol:
+        return Status.REJECTED, (f"{solver_name} claimed solved, but the core's scaled "
+                                 f"residual {res.scaled:.3g} exceeds tol = {tol:.3g} "
+                                 f"({message})")
+    return _SOLVED, message
+
+
+_SOLVED = Status.SOLVED         # (an Enum member lookup costs 70 ns)
 
 
 def accepts(scaled, tol: float) -> np.ndarray:

@@ -82,6 +82,10 @@ def matrix(M, name: str, shape=None):
                                "entry of a matrix must be a finite number")
     if shape is not None and M.shape != tuple(shape):
         raise ProblemDataError(f"{name} has shape {M.shape}, expected {tuple(shape)}")
+    if type(M) is np.ndarray and not M.flags.writeable:
+        # the compiled kernels (pivots, residual) are typed for writeable arrays: numba types a
+        # read-only one differently and would refuse it; nothing writes to M, a copy is safe
+        M = M.copy()
     return M
 
 

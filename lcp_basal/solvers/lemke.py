@@ -71,6 +71,10 @@ default_pivot_limit = _kernel.default_limit
 
 _ALL_ONES = np.empty(0)     # an empty covering vector: the kernel's d = (1, ..., 1)
 
+#: The messages of a solution (z0 left the basis, polished or not) and of ``q >= 0``.
+SOLVED_MESSAGE = "z0 left the basis"
+TRIVIAL_MESSAGE = "q >= 0: z = 0 solves"
+
 
 @dataclass(frozen=True)
 class Lemke(Solver):
@@ -181,7 +185,7 @@ class Lemke(Solver):
         q = np.ascontiguousarray(lcp.q, dtype=float)
         n = q.size
         if n == 0:
-            return np.zeros(0), Status.SOLVED, "q >= 0: z = 0 solves", 0, "none"
+            return np.zeros(0), Status.SOLVED, TRIVIAL_MESSAGE, 0, "none"
         if self.covering is None:
             d = _ALL_ONES                   # the kernel's default: all ones
         else:
@@ -202,32 +206,39 @@ class Lemke(Solver):
         code, pivots = fn(M, q, d, self.pivot_tol, self.tie_tol, self.refactor_every or 0,
                           self.max_iter or 0, z, basis)
         pivots = int(pivots)
+        return (*self._outcome(M, q, code, pivots, z, basis), pivots, kernel)
+
+    def _outcome(self, M, q, code, pivots, z, basis):
+        """``(z, status, message)``: the claim of the kernel's exit ``code`` after ``pivots``
+        pivots (``z``, ``basis``: its outputs; the polish runs here when the code asks for
+        it). Shared with the thin lane of :func:`lcp_basal.solve_lcp`, which runs the same
+        kernel, so that both make the same claims with the same messages."""
         if code == _kernel.SOLVED:
-            return z, Status.SOLVED, "z0 left the basis", pivots, kernel
+            return z, Status.SOLVED, SOLVED_MESSAGE
         if code == _kernel.POLISH:
-            return (_kernel.polish(M, q, z, basis), Status.SOLVED, "z0 left the basis",
-                    pivots, kernel)
+            return _kernel.polish(M, q, z, basis), Status.SOLVED, SOLVED_MESSAGE
         if code == _kernel.TRIVIAL:
-            return z, Status.SOLVED, "q >= 0: z = 0 solves", pivots, kernel
+            return z, Status.SOLVED, TRIVIAL_MESSAGE
+        n = q.size
         if code == _kernel.MAX_ITER:
             limit = self.pivot_limit(n)
             how = (f"max_iter = {limit}" if self.max_iter is not None else
                    f"the default limit min(n 2^(n-1) + 1, 10^6) = {limit} for n = {n}")
             return (z, Status.MAX_ITERATIONS,
                     f"{pivots} pivots made without reaching a solution ({how}); pass a larger "
-                    "max_iter", pivots, kernel)
+                    "max_iter")
         if code == _kernel.RAY:
             if is_monotone(M):
                 return (z, Status.NO_SOLUTION,
                         "secondary ray: M is positive semidefinite (copositive-plus), so "
-                        "the LCP has no solution", pivots, kernel)
+                        "the LCP has no solution")
             return (z, Status.FAILED,
                     "secondary ray (Lemke cannot continue); M is not positive "
                     "semidefinite, so this does not prove that no solution exists -- try "
-                    "enumeration (small n) or casadi_newton", pivots, kernel)
+                    "enumeration (small n) or casadi_newton")
         return (z, Status.FAILED,
                 f"the basis after {pivots} pivots is numerically singular (round-off "
-                "in the tableau); try refactor_every=None or casadi_newton", pivots, kernel)
+                "in the tableau); try refactor_every=None or casadi_newton")
 
 
 def _integer(v) -> bool:
