@@ -444,9 +444,17 @@ class MovingGridLinear(MovingGrid):
                            reason="start from rest: no linearisation point")
         step = MovingGridLinearStep(nl)
         if not step.convex:
+            # k < 0: the lagged LCP has two solutions (bypass, and the entrainment that
+            # thickening would feed) and no convex QP, so the lag does not define the step; a QP
+            # solver cannot take it and two LCP solvers may pick different ones. The fully
+            # implicit step defines it: posed for start_solver, as the step from rest is.
             self._violation(state, t_new, (
                 f"the (e, d) LCP matrix multiple k = {step.k:.3g} < 0 (thickening would raise "
-                "the basal shear): the step is not a convex QP"), "a smaller step dt")
+                "the basal shear): the lagged step is not a convex QP, and this step is taken "
+                f"fully implicitly (moving_grid's step, solved by {self.start_solver!r})"),
+                "a smaller step dt")
+            return Request(nl, solver=self.start_solver,
+                           reason="k < 0: the lagged QP is not convex")
         return step
 
     def read(self, scene, state, problem, solution, t_new: float):

@@ -198,3 +198,52 @@ def test_lemke_keeps_a_steady_columbia_flow(cells):
     assert np.max(res.residual) <= 1e-12
     h0 = res.h[0]
     assert np.max(np.abs(res.h - h0)) <= 1e-3 * h0  # it stays (nearly) steady
+
+
+# ------------------------------------------------------------------------------------------
+# a lagged step that is not a convex QP (k < 0) is taken fully implicitly
+
+#: found by the stress suite's property test: a fragile bed with walls, tilted 20 -> 27 -> 35
+#: deg; at t = 0.53 s the old profile makes thickening raise the lagged basal shear (k < 0)
+NONCONVEX = lcp_basal.Scene(
+    grains=Grains(0.5625, 1.0, 0.0625), bed=lcp_basal.Bed("fragile"),
+    protocol=lcp_basal.Protocol(((0.0, 20.0, 0.0), (0.25, 27.0, 0.0), (0.5, 35.0, 0.03125))),
+    initial=InitialState("rest"), walls=Walls(0.5, 0.5),
+    run=lcp_basal.RunSettings(t_end=1.0, dt=0.01, cells=32, save_times=(0.3, 0.6)))
+
+
+class _Recording(MovingGridLinear):
+    """Keeps what every step posed (in a class-level list: the loop may copy the instance)."""
+
+    posed = []
+
+    def pose(self, scene, state, t_new, dt):
+        posed = super().pose(scene, state, t_new, dt)
+        _Recording.posed.append((t_new, posed))
+        return posed
+
+
+def test_a_nonconvex_lagged_step_is_taken_fully_implicitly_by_every_solver():
+    """Before, OSQP failed this step ("problem non convex"), Lemke ended on a secondary ray, and
+    enumeration returned one of the two solutions of the lagged LCP; now the fully implicit
+    step (the start solver's) is taken, and the three solvers give the same run."""
+    runs = {}
+    for solver in ("osqp", "lemke", "enumeration"):
+        _Recording.posed = []
+        with warnings.catch_warnings(record=True) as record:
+            warnings.simplefilter("always")
+            res = lcp_basal.simulate(NONCONVEX, formulation=_Recording, solver=solver,
+                                     cells=32, progress=False)
+        assert res.success, res.message
+        requests = [(t, p) for t, p in _Recording.posed
+                    if isinstance(p, Request) and "not convex" in p.reason]
+        assert requests, f"{solver}: no step had k < 0"
+        assert all(isinstance(p.problem, MovingGridStep) and p.solver == "enumeration"
+                   for _, p in requests)
+        assert requests[0][0] == pytest.approx(0.53125)
+        msgs = [str(w.message) for w in validity_warnings(record)]
+        assert len(msgs) == 1   # one per run: the first violation (here the lag estimate)
+        assert np.all(np.concatenate([p.u for p in res.profiles]) >= 0.0)
+        runs[solver] = res
+    for solver in ("osqp", "lemke"):
+        np.testing.assert_allclose(runs[solver].h, runs["enumeration"].h, rtol=1e-9, atol=0)
