@@ -24,7 +24,12 @@ whose matrix ``k [[1, -1], [-1, 1]]`` is symmetric and positive semidefinite exa
 thickening slows the layer near its base and lowers ``gamma_b``; the lagged basal term adds
 ``-w v^n_{N-1}/(2 c h^n^2) <= 0`` to ``g1`` as well. ``k < 0`` needs an old profile that
 *increases* towards the base; the sign is checked every step, and a step with ``k < 0``
-counts as outside the validity range (setting ``on_invalid``, below).
+counts as outside the validity range (setting ``on_invalid``, below). Such a step is not
+defined by the lag: its LCP then has two solutions (``e = d = 0``, and ``e - d = -w_e(0)/k``,
+an entrainment that thickening feeds) and no convex QP, so a QP solver cannot take it and two
+LCP solvers may pick different ones. It is posed instead as the fully implicit ``moving_grid``
+step for ``start_solver`` (a :class:`~lcp_basal.formulation.Request`, as the step from rest),
+which every solver of the run then shares.
 
 For ``k >= 0`` the LCP is exactly the QP::
 
@@ -398,7 +403,8 @@ class MovingGridLinear(MovingGrid):
         What a step outside the validity range of the lag does (module docstring, "Where the
         lag holds"): one :class:`~lcp_basal.errors.ValidityWarning` per run, a
         :class:`~lcp_basal.errors.ConvergenceError`, or nothing (the check is then skipped).
-        A step whose QP is not convex (``k < 0``) counts as a violation too.
+        A step whose QP is not convex (``k < 0``) counts as a violation too; it is taken fully
+        implicitly (by ``start_solver``) whatever this setting, except ``"raise"``.
     """
 
     name = "moving_grid_linear"
