@@ -9,7 +9,9 @@ scales :func:`~lcp_basal.problems.residuals.linear_scales` (``sigma_i = s_i = ma
 that the verdict on a small problem costs a microsecond instead of the ~50 us of thirty numpy
 calls (measured on a 2 x 2 LCP; at n = 300 the two cost the same, the matrix-vector product).
 
-``F_i`` is summed in a fixed order (``j = 0..n-1``) where numpy's ``M @ z`` calls BLAS, so the two
+``F_i`` is summed in a fixed order (``j = 0..n-1``, skipping ``z_j = 0``: a solution of a
+complementarity problem has many, and a zero term can change ``F_i`` only in the sign of a zero,
+which every residual reads through ``abs``) where numpy's ``M @ z`` calls BLAS, so the two
 paths agree to the round-off of that sum (``tests/test_residual_kernel.py``). ``z`` or ``F`` not
 finite gives every residual ``inf``, as ``box_residuals`` does.
 """
@@ -46,9 +48,11 @@ def _kernel(M, q, z, lb, ub):
         F = 0.0
         size = 0.0
         for j in range(n):
-            m = M[i, j]
-            F += m * z[j]
-            size += abs(m) * abs(z[j])
+            zj = z[j]
+            if zj != 0.0:   # (a zero term changes F only in the sign of a zero, read by abs)
+                m = M[i, j]
+                F += m * zj
+                size += abs(m) * abs(zj)
         F += q[i]
         if not math.isfinite(F):
             return inf, inf, inf, inf, inf

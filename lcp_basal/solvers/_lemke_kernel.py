@@ -136,14 +136,14 @@ def _refactor(M, d, basis, q, BT, b):
 
 # ---------------------------------------------------------------------------------------------
 # one body for both paths
-def _basic_z(basis, b, n):
-    """The ``z`` part of the basic solution (clipped at 0)."""
-    z = np.zeros(n)
+def _basic_z(basis, b, n, z):
+    """The ``z`` part of the basic solution (clipped at 0), into ``z``."""
+    for i in range(n):
+        z[i] = 0.0
     for i in range(n):
         v = basis[i]
         if n <= v < 2 * n:
             z[v - n] = max(b[i], 0.0)
-    return z
 
 
 def _natural(M, q, x):
@@ -222,23 +222,39 @@ def lemke_kernel(M, q, d, pivot_tol, tie_tol, refactor_every, max_iter, z, basis
     pivots : int
     """
     n = q.size
-    basis[:] = np.arange(n)         # (i < n: w_i; n <= i < 2n: z_{i-n}; 2n: z0)
-    if np.all(q >= 0.0):
+    trivial = True
+    for i in range(n):
+        basis[i] = i                # (i < n: w_i; n <= i < 2n: z_{i-n}; 2n: z0)
+        if not q[i] >= 0.0:
+            trivial = False
+    if trivial:
         z[:] = 0.0
         return TRIVIAL, 0
-    if d.size == 0:
-        d = np.ones(n)
     if refactor_every <= 0:
         refactor_every = max(50, n)
     if max_iter <= 0:
         max_iter = default_limit(n)
+    # The working arrays in two allocations, not nine (an allocation costs ~40 ns compiled,
+    # a tenth of a small problem's whole pivoting): BT, b, col, vals (and d) are views of one
+    # float block, rows and cand of one integer block.
+    work = np.empty(n * n + 4 * n)
+    BT = work[:n * n].reshape((n, n))   # (B^-1)' with w basic: the identity
+    BT[:, :] = 0.0
+    for i in range(n):
+        BT[i, i] = 1.0
+    b = work[n * n:n * n + n]
+    b[:] = q
+    col = work[n * n + n:n * n + 2 * n]
+    vals = work[n * n + 2 * n:n * n + 3 * n]
+    if d.size == 0:
+        d = work[n * n + 3 * n:]
+        d[:] = 1.0
+    iwork = np.empty(2 * n, dtype=np.int64)
+    rows = iwork[:n]
+    for i in range(n):
+        rows[i] = i
+    cand = iwork[n:]
     # columns of C: w_0..w_{n-1}, z_0..z_{n-1}, z0 (index 2n); the system is C x = q
-    BT = np.eye(n)                  # (B^-1)' with w basic
-    b = q.copy()
-    col = np.empty(n)
-    rows = np.arange(n)
-    cand = np.empty(n, dtype=np.int64)
-    vals = np.empty(n)
     # first pivot: z0 enters, the row with the lexicographically smallest [q_i, e_i] / d_i
     # leaves (makes every row of [b, B^-1] lexicographically positive)
     r = _lexmin(rows, n, b, BT, d, tie_tol, q, cand, vals)
@@ -255,7 +271,7 @@ def lemke_kernel(M, q, d, pivot_tol, tie_tol, refactor_every, max_iter, z, basis
         if countdown == 0:
             countdown = refactor_every
             if not _refactor(M, d, basis, q, BT, b):
-                z[:] = _basic_z(basis, b, n)
+                _basic_z(basis, b, n, z)
                 return SINGULAR, pivots
         if leaving == 2 * n:
             break
@@ -263,13 +279,13 @@ def lemke_kernel(M, q, d, pivot_tol, tie_tol, refactor_every, max_iter, z, basis
         _column(BT, M, d, n, entering, col)
         k = _candidates(col, pivot_tol, rows)
         if k == 0:
-            z[:] = _basic_z(basis, b, n)
+            _basic_z(basis, b, n, z)
             return RAY, pivots
         if pivots >= max_iter:
-            z[:] = _basic_z(basis, b, n)
+            _basic_z(basis, b, n, z)
             return MAX_ITER, pivots
         r = _lexmin(rows, k, b, BT, col, tie_tol, q, cand, vals)
-    z[:] = _basic_z(basis, b, n)
+    _basic_z(basis, b, n, z)
     if _natural(M, q, z)[1] <= ROUNDOFF_SKIP:
         return SOLVED, pivots
     return POLISH, pivots
@@ -427,7 +443,7 @@ def _register_loops(_overload):
         return impl
 
     @_overload(_basic_z, jit_options=dict(_JIT))
-    def _basic_z_same(basis, b, n):
+    def _basic_z_same(basis, b, n, z):
         return _basic_z
 
     @_overload(default_limit, jit_options=dict(_JIT))
