@@ -87,7 +87,7 @@ def _fused(deps, pivot_tol, tie_tol, refactor_every, max_iter):
 class _Lane(NamedTuple):
     fn: object              # the compiled thin_lcp
     cls: type               # the solver class it runs (the built-in Lemke)
-    solver: object          # its default instance (the settings compiled in)
+    lemke: object           # its default instance (the settings compiled in)
     name: str               # its name, for the verdict's messages
     tol: float              # its verdict tolerance
     solved: int             # the kernel's exit codes of a clean solve, and of q >= 0
@@ -163,28 +163,29 @@ def solve(M: np.ndarray, q: np.ndarray, solver: str = "lemke") -> Solution | Non
     is checked here or in the compiled call.
     """
     lane, kind = LANE.get()
-    if kind != "numba" or _load(_GROUP, solver) is not lane.cls:
+    if kind != "numba":
+        return None
+    fn, cls, lemke, name, tol, solved, trivial, solved_message, trivial_message = lane
+    if _load(_GROUP, solver) is not cls:
         return None
     n = q.size
     z = np.empty(n)
     basis = np.empty(n, dtype=_INT64)
     t0 = _clock()
     try:
-        code, pivots, nat, feas, comp, eqs, scaled = lane.fn(M, q, z, basis)
+        code, pivots, nat, feas, comp, eqs, scaled = fn(M, q, z, basis)
     except TypeError:   # another dtype, dimension or layout: the general path's checks
         return None
     t = _clock() - t0
-    tol = lane.tol
     info = {"pivots": pivots, "lcp_size": n, "kernel": "numba"}
-    if code == lane.solved or code == lane.trivial:
+    if code == solved or code == trivial:
         # the Residuals and the Solution built as new_residuals/new_solution do (their
         # __dict__ at once), inline: two calls are 0.2 us of a 3 us solve
         res = _new(Residuals)
         _set(res, "__dict__", {"natural": nat, "feasibility": feas, "complementarity": comp,
                                "equations": eqs, "scaled": scaled})
-        status, message = judge_solved(res, tol, lane.name,
-                                       lane.solved_message if code == lane.solved
-                                       else lane.trivial_message)
+        status, message = judge_solved(res, tol, name, solved_message if code == solved
+                                       else trivial_message)
         if status is not _SOLVED:
             info["claimed"] = "solved"
         sol = _new(Solution)
@@ -195,9 +196,9 @@ def solve(M: np.ndarray, q: np.ndarray, solver: str = "lemke") -> Solution | Non
     if code == BAD:
         return None
     # the rest as on the general path: the solver's claim (and polish), the core's judge
-    z, status, message = lane.solver._outcome(M, q, code, pivots, z, basis)
+    z, status, message = lemke._outcome(M, q, code, pivots, z, basis)
     sol = new_solution(z, status, message, pivots, 0.0, _clock() - t0, None, info, None)
-    return judge(LCP(M, q), sol, tol, lane.name)
+    return judge(LCP(M, q), sol, tol, name)
 
 
 _load, _GROUP = registry.load, registry.SOLVER_GROUP

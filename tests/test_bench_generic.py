@@ -59,3 +59,45 @@ def test_a_quick_run_on_two_tiny_instances(monkeypatch):
     assert all(r["time_units"] > 0 for r in rows)
     # osqp is only asked about the symmetric PSD instance
     assert {r["instance"] for r in rows if r["solver"] == "osqp"} == {"psd_6"}
+
+
+def test_siconos_summary_compares_with_lemke_on_the_siconos_instances_only():
+    rows = [{"instance": "lcp_a", "solver": "lemke", "success": True, "time_units": 10.0,
+             "time_s": 2e-6},
+            {"instance": "lcp_b", "solver": "lemke", "success": True, "time_units": 30.0,
+             "time_s": 4e-6},
+            {"instance": "murty_8", "solver": "lemke", "success": True, "time_units": 1e4,
+             "time_s": 1.0},
+            {"instance": "lcp_a", "solver": "peer", "success": True, "time_units": 20.0,
+             "time_s": 3e-6},
+            {"instance": "lcp_b", "solver": "peer", "success": False, "time_units": 1.0,
+             "time_s": 1e-6},
+            {"instance": "random_P_50", "solver": "peer", "success": True, "time_units": 1.0,
+             "time_s": 1e-6}]
+    s = {r["solver"]: r for r in generic.siconos_summary(rows)}
+    assert s["lemke"]["tried"] == 2 and s["lemke"]["solved"] == 2      # murty_8 left out
+    assert s["lemke"]["sgm_units"] == pytest.approx(math.sqrt(20 * 40) - 10)
+    assert s["peer"]["tried"] == 2 and s["peer"]["solved"] == 1
+    # common: lcp_a only, 20 against 10 units, 3 us against 2 us
+    assert s["peer"]["common_with_lemke"] == 1
+    assert s["peer"]["ratio_to_lemke"] == pytest.approx(2.0)
+    assert s["peer"]["median_us"] == pytest.approx(3.0)
+    assert s["peer"]["lemke_median_us"] == pytest.approx(2.0)
+    assert generic.siconos_summary([r for r in rows if r["solver"] == "peer"]) == []
+
+
+def test_every_solver_gets_the_same_c_ordered_arrays(monkeypatch):
+    seen = []
+
+    def spy_solvers():
+        def solve(M, q):
+            seen.append((M.flags.c_contiguous, q.flags.c_contiguous))
+            return np.zeros(q.size)
+        return [("spy", lambda M: True, solve)]
+
+    monkeypatch.setattr(generic, "solvers", spy_solvers)
+    monkeypatch.setattr(generic, "instances",
+                        lambda quick: [("f", np.asfortranarray(np.eye(3)), np.ones(3))])
+    rows, _ = generic.run(quick=True, repeats=2)
+    # one first call (2 x 2) before the clock, then two timed calls on C-ordered copies
+    assert seen == [(True, True)] * 3 and len(rows) == 1 and rows[0]["success"]

@@ -128,7 +128,7 @@ def test_a_rejected_claim_reads_as_on_the_general_path(monkeypatch):
     the kernel is rejected, with the general path's message and info["claimed"]."""
     lane = _thin_lane.LANE.get()[0]
     strict = Lemke(tol=1e-300)
-    monkeypatch.setattr(_thin_lane.LANE, "_compiled", lane._replace(solver=strict, tol=1e-300))
+    monkeypatch.setattr(_thin_lane.LANE, "_compiled", lane._replace(lemke=strict, tol=1e-300))
     M, q = np.array([[2.0, 1.0], [1.0, 2.0]]), np.array([-5.0, -6.0])
     a = thin(M, q)
     b = lcp_basal.solve_lcp(M, q, solver=strict)

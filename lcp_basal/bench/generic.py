@@ -16,15 +16,20 @@ Solvers (:func:`solvers`)
 Measure
     every answer's residual is recomputed here, independently of the solver and of the core's
     verdict: ``rho = ||min(z, Mz + q)||_inf / max(1, ||q||_inf)``; a run succeeds when
-    ``rho <= SUCCESS_TOL``. Times are the median of ``repeats`` calls (wall time), in units of
-    one LAPACK ``dgesv`` of the same ``n`` timed in the same process (median of 21). As in
-    qpbenchmark, the shifted geometric mean (shift 10) counts a failure at the time limit
-    ``FAIL_UNITS`` dgesv units, and is reported over all instances and over those every listed
-    solver solves.
+    ``rho <= SUCCESS_TOL``. Times are the median of ``repeats`` calls (wall time; default 3),
+    in units of one LAPACK ``dgesv`` of the same ``n`` timed in the same process (median of 21).
+    Every solver gets the same C-ordered copies of ``M`` and ``q``, made before the clock
+    starts (quantecon's compiled function is specialised per memory layout), and is called
+    once on a 2 x 2 LCP before the first timing (a first call's compilation or import is not
+    a solve). As in qpbenchmark, the shifted geometric mean (shift 10) counts a failure at the
+    time limit ``FAIL_UNITS`` dgesv units, and is reported over all instances and over those
+    every listed solver solves; :func:`siconos_summary` compares each solver with ``lemke`` on
+    the Siconos instances alone (issue 18's speed criterion).
 
-``python -m lcp_basal.bench.generic [--quick] [--out DIR]`` writes ``generic.csv`` (one row per
-instance and solver) and ``generic_summary.csv`` (per solver: success rate, shifted geometric
-means), and prints the summary as Markdown; :func:`run` returns both tables.
+``python -m lcp_basal.bench.generic [--quick] [--repeats R] [--out DIR]`` writes
+``generic.csv`` (one row per instance and solver), ``generic_summary.csv`` (per solver: success
+rate, shifted geometric means) and ``generic_siconos.csv``, and prints the two summaries as
+Markdown; :func:`run` returns the rows and the summary.
 """
 
 from __future__ import annotations
@@ -36,7 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["instances", "solvers", "run", "summary", "SUCCESS_TOL", "SHIFT", "FAIL_UNITS"]
+__all__ = ["instances", "solvers", "run", "summary", "siconos_summary", "SUCCESS_TOL", "SHIFT",
+           "FAIL_UNITS"]
 
 SUCCESS_TOL = 1e-6
 SHIFT = 10.0
@@ -136,7 +142,7 @@ def solvers() -> list[tuple[str, object, object]]:
         pass
     else:
         def solve_qe(M, q):
-            res = lcp_lemke(np.ascontiguousarray(M), np.ascontiguousarray(q))
+            res = lcp_lemke(M, q)      # (run() passes C-ordered arrays, as it expects)
             return np.asarray(res.z, dtype=float)
         out.append(("quantecon.lcp_lemke", lambda M: True, solve_qe))
     try:
@@ -179,11 +185,19 @@ def residual(M, q, z) -> float:
 def run(quick: bool = False, repeats: int | None = None, progress=None) -> tuple[list, list]:
     """``(rows, summary)``: one row per (instance, solver), and :func:`summary` of them."""
     import warnings
-    repeats = repeats or (1 if quick else 3)
+    repeats = repeats or 3
     rows = []
     solver_list = solvers()
+    for _label, _applies, solve in solver_list:     # first calls: compilation, imports
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                solve(np.array([[2.0, 1.0], [1.0, 2.0]]), np.array([-5.0, -6.0]))
+        except Exception:  # noqa: BLE001 -- a peer that fails here fails below, as a result
+            pass
     for name, M, q in instances(quick):
         n = M.shape[0]
+        M, q = np.ascontiguousarray(M, dtype=float), np.ascontiguousarray(q, dtype=float)
         unit = _dgesv_time(n)
         for label, applies, solve in solver_list:
             if not applies(M):
@@ -247,10 +261,52 @@ def summary(rows) -> list[dict]:
     return out
 
 
-def markdown(summary_rows) -> str:
+def _is_siconos(name: str) -> bool:
+    return not name.startswith(("murty_", "random_"))
+
+
+def siconos_summary(rows) -> list[dict]:
+    """Per solver, on the Siconos instances only: tried, solved, the shifted geometric mean
+    over all of them (failures at :data:`FAIL_UNITS`), and against ``lemke`` on the instances
+    both solve: the two shifted geometric means, their ratio, and the median call times [us]
+    (issue 18's criterion: ``lemke``'s mean at most quantecon's)."""
+    rows = [r for r in rows if _is_siconos(r["instance"])]
+    by_solver: dict = {}
+    for r in rows:
+        by_solver.setdefault(r["solver"], []).append(r)
+    if "lemke" not in by_solver:
+        return []
+    lemke = {r["instance"]: r for r in by_solver["lemke"] if r["success"]}
+    out = []
+    for s, rs in by_solver.items():
+        mine = {r["instance"]: r for r in rs if r["success"]}
+        both = sorted(set(mine) & set(lemke))
+        row = {"solver": s, "tried": len(rs), "solved": len(mine),
+               "sgm_units": _sgm([r["time_units"] if r["success"] else FAIL_UNITS
+                                  for r in rs]),
+               "common_with_lemke": len(both),
+               "sgm_common_units": _sgm([mine[i]["time_units"] for i in both]),
+               "lemke_sgm_common_units": _sgm([lemke[i]["time_units"] for i in both]),
+               "median_us": float(np.median([mine[i]["time_s"] for i in both])) * 1e6
+               if both else math.nan,
+               "lemke_median_us": float(np.median([lemke[i]["time_s"] for i in both])) * 1e6
+               if both else math.nan}
+        row["ratio_to_lemke"] = (row["sgm_common_units"] / row["lemke_sgm_common_units"]
+                                 if both else math.nan)
+        out.append(row)
+    return out
+
+
+SICONOS_COLUMNS = ["solver", "tried", "solved", "sgm_units", "common_with_lemke",
+                   "sgm_common_units", "lemke_sgm_common_units", "ratio_to_lemke", "median_us",
+                   "lemke_median_us"]
+
+
+def markdown(summary_rows, cols=None) -> str:
     from .tables import md_table
-    cols = ["solver", "tried", "solved", "success_rate", "sgm_units", "common_with_lemke",
-            "sgm_common_units", "lemke_sgm_common_units", "ratio_to_lemke"]
+    cols = cols or ["solver", "tried", "solved", "success_rate", "sgm_units",
+                    "common_with_lemke", "sgm_common_units", "lemke_sgm_common_units",
+                    "ratio_to_lemke"]
     return md_table(cols, [[r.get(c, "") for c in cols] for r in summary_rows])
 
 
@@ -258,15 +314,24 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m lcp_basal.bench.generic",
                                  description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--repeats", type=int, default=None,
+                    help="calls timed per instance and solver (the median is kept; default 3)")
     ap.add_argument("--out", default="lcp-basal-bench")
     args = ap.parse_args(argv)
+    if args.repeats is not None and args.repeats < 1:
+        ap.error(f"--repeats {args.repeats}: give at least 1 timed call")
     from .tables import write_csv
-    rows, summ = run(args.quick)
+    rows, summ = run(args.quick, repeats=args.repeats)
+    sic = siconos_summary(rows)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "generic.csv", rows)
     write_csv(out / "generic_summary.csv", summ)
+    write_csv(out / "generic_siconos.csv", sic)
     print(markdown(summ))
+    print()
+    print("Siconos instances only:")
+    print(markdown(sic, SICONOS_COLUMNS))
     return 0
 
 
