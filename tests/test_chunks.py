@@ -16,6 +16,7 @@ import pytest
 import lcp_basal
 from lcp_basal.errors import ConvergenceError, Interrupted, SettingError
 from lcp_basal.result import Result
+from lcp_basal.stepping import time_grid
 
 pytest.importorskip("numba", reason="numba is not installed: chunks need compiled kernels")
 
@@ -94,7 +95,7 @@ def test_an_inclination_that_varies_within_chunks(spy):
     sc = ramped("columbia-decelerating")
     slow, fast = runs(sc, cells=40, t_end=1.0, save_times=(0.33,))
     assert_same(slow, fast)
-    times = lcp_basal.simulate.__globals__["time_grid"](1.0, sc.run.dt, (0.1, 0.35, 0.6, 0.33))
+    times = time_grid(1.0, sc.run.dt, (0.1, 0.35, 0.6, 0.33))
     marks = {int(np.argmin(np.abs(times - s))) for s in (0.1, 0.35, 0.6, 0.33, 1.0)}
     # every chunk ends at or before the next landmark: no chunk spans a breakpoint
     for j0, j1, _ in spy:
@@ -183,8 +184,8 @@ def test_who_takes_chunks():
     assert MovingGrid(cells=16, chunked=False).fixed_chunks(sc, enum, session) is None
     no_pred = lcp_basal.registry.solver("enumeration", predict=False)
     assert MovingGrid(cells=16).fixed_chunks(sc, no_pred, session) is None
-    lemke = lcp_basal.registry.solver("casadi_newton")
-    assert MovingGrid(cells=16).fixed_chunks(sc, lemke, session) is None
+    newton = lcp_basal.registry.solver("casadi_newton")
+    assert MovingGrid(cells=16).fixed_chunks(sc, newton, session) is None
 
     # a subclass that changes how a step is posed must see every step
     @dataclasses.dataclass(frozen=True)
