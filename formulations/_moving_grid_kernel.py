@@ -35,6 +35,15 @@ Every lane performs the single route's operations in its order (no fused multipl
 reassociation: numba compiles without fast-math), so a batch reproduces ``K`` separate runs to
 the bit (``tests/test_batch.py``).
 
+Chunks of steps
+---------------
+:func:`chunk` takes consecutive fixed steps of one run in one call for the time loop
+(:class:`lcp_basal.stepping.FixedSteps`, through :meth:`MovingGrid.fixed_chunks`): each step
+is the single route's -- the pose (:func:`_pose`, shared with the batch), :func:`thickness`,
+the core's residual check :func:`residuals`, the read -- in the same order, so the numbers are
+the per-step route's to the bit (``tests/test_chunks.py``); the verdict on each step stays the
+time loop's (the core's ``accepts`` on the residuals recorded here).
+
 Compilation
 -----------
 :func:`get` returns the compiled functions (a namespace), building them on the first call of a
