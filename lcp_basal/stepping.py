@@ -234,6 +234,17 @@ class _Taker:
         return rec
 
 
+def _nearest(times, points) -> list:
+    """The index of the grid time nearest each point (the first of two equally near, as
+    ``argmin(|times - s|)``), by bisection: O(log n) a point."""
+    points = np.asarray(points, dtype=float)
+    if not points.size:
+        return []
+    i = np.clip(np.searchsorted(times, points), 1, len(times) - 1)
+    lower = np.abs(points - times[i - 1]) <= np.abs(times[i] - points)
+    return [int(k) for k in np.where(lower, i - 1, i)]
+
+
 class StepBlock:
     """Consecutive fixed steps taken in one chunk (see the module docstring): their records
     in the layout of :class:`~lcp_basal.result.StepBuffer` and the state after the last.
@@ -288,11 +299,11 @@ class FixedSteps:
     def __init__(self, t_end, dt, landmarks, save_times):
         self.times = time_grid(t_end, dt, landmarks)
         self.n_steps = len(self.times) - 1
-        self._save = {int(np.argmin(np.abs(self.times - s))) for s in save_times
-                      if 0.0 < s <= t_end}
+        self._save = set(_nearest(self.times, [s for s in save_times if 0.0 < s <= t_end]))
         # the step indices a chunk ends at: every landmark and the end
-        self._marks = sorted({int(np.argmin(np.abs(self.times - s))) for s in landmarks
-                              if 0.0 < s <= t_end} | {self.n_steps})
+        self._marks = sorted(set(_nearest(self.times, [s for s in landmarks
+                                                       if 0.0 < s <= t_end]))
+                             | {self.n_steps})
         self.events = []
         self.bar_total, self.bar_unit = self.n_steps, "step"
 
@@ -443,7 +454,8 @@ class AdaptiveSteps:
                 if self._rejections > MAX_REJECTIONS or tau <= 0.0 \
                         or tau < max(64.0 * np.finfo(float).eps * t, MIN_STEP * self.t_end):
                     self._collapse(t, tau)
-                step = min(tau, self.max_step)
+                # the formulation's own bound (e.g. a lag valid only below the viscous time)
+                step = min(tau, self.max_step, form.largest_step(scene, state))
                 remaining = marks[0] - t
                 landed = remaining <= step * (1.0 + 1e-9)
                 if landed:
