@@ -201,3 +201,16 @@ def test_who_takes_chunks():
 def test_adaptive_steps_take_no_chunks(spy):
     res = lcp_basal.simulate("parez-stop", cells=16, rtol=1e-2, t_end=0.5, progress=False)
     assert res.success and not spy
+
+
+def test_save_and_landmark_indices_are_the_nearest_grid_times():
+    """FixedSteps finds them by bisection; the same indices as argmin |t - s| (ties to the
+    first), on random grids with landmarks on, between and off the grid times."""
+    from lcp_basal.stepping import _nearest
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        t = time_grid(rng.uniform(0.5, 3.0), rng.uniform(1e-3, 0.1), rng.uniform(0.0, 3.0, 4))
+        pts = [*rng.uniform(1e-9, 3.5, 10), *t[rng.integers(1, t.size, 4)],
+               *(0.5 * (t[1:4] + t[:3]))]
+        assert _nearest(t, pts) == [int(np.argmin(np.abs(t - p))) for p in pts]
+    assert _nearest(t, []) == []
