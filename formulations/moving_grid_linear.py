@@ -463,6 +463,20 @@ class MovingGridLinear(MovingGrid):
                            reason="k < 0: the lagged QP is not convex")
         return step
 
+    def largest_step(self, scene, state) -> float:
+        """:data:`VISCOUS_RATIO_MAX` viscous times ``t_v = 1/c(h^n)`` of the layer [s]: the
+        a-priori bound of the lag (module docstring), which adaptive steps then keep; no bound
+        at rest (the step from rest is fully implicit). Without it the step-doubling control,
+        which sees only the difference of two lagged solutions, grew the steps of a run near
+        ``h_e`` to 7.7 ``t_v`` (Trento, walls ``W = 1 cm``, ``rtol = 1e-4``) and left ``h``
+        1e-5 above ``h_e``, beyond the locus a brittle bed cannot give back."""
+        if not state.h > 0.0:
+            return math.inf
+        # c = chi D g_perp^(1/2) / h^(3/2), as MovingGridStep._coefficients
+        c = scene.grains.chi * scene.grains.D * math.sqrt(scene.g_perp(state.t)) / state.h ** 1.5
+        # just inside the bound that pose checks (the same number up to round-off)
+        return (1.0 - 1e-9) * VISCOUS_RATIO_MAX / c if c > 0.0 else math.inf
+
     def read(self, scene, state, problem, solution, t_new: float):
         record = _record(state)
         if not isinstance(problem, MovingGridLinearStep):  # the step from rest (a Request)
@@ -475,7 +489,11 @@ class MovingGridLinear(MovingGrid):
         # snap and label with the verdict's tolerance, as moving_grid does: a solver that
         # converged only to tol cannot turn a floor step into a "detrain" of 1e-14 m
         tol = solution.tol if solution.tol is not None else 0.0
-        h = settle(nl, h, tol)
+        # the floor with the verdict's tolerance (it is absorbing), a bypass with the answer's
+        # own accuracy (_resolved)
+        if nl.H is not None and abs(h - nl.H) <= max(tol, 1e-12) * max(nl.h_n, h, nl.h_scale):
+            h = nl.H
+        h = settle(nl, h, _resolved(solution, tol))
         if h == 0.0:
             v = np.zeros_like(v)
         mode = "rest" if h == 0.0 else _classify(nl, v, h, tol)
@@ -545,6 +563,24 @@ class MovingGridLinear(MovingGrid):
         warnings.warn(msg + fix + ". Later violations in this run are not reported "
                       "(on_invalid='raise' stops at the first one)", ValidityWarning,
                       stacklevel=3)
+
+
+def _resolved(solution, tol: float) -> float:
+    """What a change of ``h`` must exceed to be kept (relative, :func:`settle`): the accuracy
+    the core's verdict measured on this answer (its scaled residual), at most ``tol`` and at
+    least round-off.
+
+    ``moving_grid`` snaps an iterative solver's sub-``tol`` changes, since its answer is only
+    that accurate; here the step is a two-variable QP whose answer a pivoting solver, or OSQP's
+    polish, gives to round-off, and snapping its true sub-``tol`` changes would freeze the
+    approach to a steady state short of it (``moving_grid_linear/osqp`` stopped 5.7e-6 below
+    ``h_e`` at ``tol = 1e-6`` on Trento with walls ``W = 1 cm``, enumeration 5.5e-9 at 1e-9).
+    An answer only as accurate as ``tol`` is snapped as before."""
+    res = solution.residuals
+    acc = getattr(res, "scaled", math.nan) if res is not None else math.nan
+    if not math.isfinite(acc):
+        return tol
+    return min(tol, max(acc, 1e-12))
 
 
 def _record(state) -> LagRecord:

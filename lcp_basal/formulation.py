@@ -40,6 +40,9 @@ make it better at it (the defaults are safe):
   exponent is measured from two attempts, the mode not checked).
 * ``arrested_state(scene, state, t)``: the column at rest at ``t``, for a detraining layer
   thinner than the absolute tolerance whose steps can no longer be solved (default ``None``).
+* ``largest_step(scene, state)``: the longest step [s] the formulation's discretisation is
+  valid for from ``state`` (default ``inf``); adaptive steps never exceed it (fixed steps are
+  the user's choice: the formulation reports a longer one as it sees fit).
 * ``locates_events = False`` when mode labels flip from step to step for reasons of the
   discretisation (nothing to locate); ``adaptive_unsupported = "reason"`` refuses adaptive
   steps with that reason.
@@ -194,6 +197,11 @@ class Formulation(abc.ABC):
     def start_mode(self, scene, state: State, t: float) -> str | None:
         """The mode just after a start from rest at ``t``, or None (not checked)."""
         return None
+
+    def largest_step(self, scene, state: State) -> float:
+        """The longest step [s] this formulation's discretisation is valid for from ``state``;
+        adaptive steps are capped by it (default: no cap)."""
+        return float("inf")
 
     def arrested_state(self, scene, state: State, t: float) -> State | None:
         """The column at rest at ``t`` after ``state`` (a layer that has stopped), or None."""

@@ -247,3 +247,48 @@ def test_a_nonconvex_lagged_step_is_taken_fully_implicitly_by_every_solver():
         runs[solver] = res
     for solver in ("osqp", "lemke"):
         np.testing.assert_allclose(runs[solver].h, runs["enumeration"].h, rtol=1e-9, atol=0)
+
+
+def test_adaptive_steps_keep_to_the_viscous_time_of_the_lag():
+    """Step doubling sees only the difference of two lagged solutions; without the bound of
+    ``largest_step`` it grew the steps to 7.7 t_v here (many ValidityWarnings) and ended 1e-5
+    above h_e (osqp), 2.2e-6 (enumeration): beyond the locus a brittle bed cannot give back."""
+    scene = TRENTO.replace(walls=Walls(1e-2, 0.3))
+    h_e = scene.h_e(0.0)
+    chi_D = scene.grains.chi * scene.grains.D
+    for solver in ("osqp", "enumeration"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", ValidityWarning)
+            res = run(scene, solver=solver, t_end=5.0, rtol=1e-4)
+        assert res.success
+        dt = np.diff(res.t)
+        t_v = res.h[:-1] ** 1.5 / (chi_D * np.sqrt(scene.g_perp(0.0)))
+        flowing = res.h[:-1] > 0
+        assert np.all(dt[flowing] <= t_v[flowing] * (1 + 1e-9))
+        assert res.h[-1] <= h_e * (1 + 1e-6)
+        assert res.h[-1] == pytest.approx(h_e, rel=1e-6)
+
+
+def test_the_largest_step_is_the_viscous_time_and_none_at_rest():
+    form = MovingGridLinear(cells=16)
+    state = form.initial_state(TRENTO)
+    assert state.h == 0.0 and form.largest_step(TRENTO, state) == float("inf")
+    moving = lcp_basal.simulate(TRENTO, "moving_grid_linear", t_end=0.1, dt=0.01, cells=16,
+                                progress=False, save_times=[])
+    h = moving.h[-1]
+    t_v = h ** 1.5 / (TRENTO.grains.chi * TRENTO.grains.D * np.sqrt(TRENTO.g_perp(0.1)))
+    from dataclasses import replace
+    assert form.largest_step(TRENTO, replace(state, h=h, t=0.1)) == pytest.approx(t_v,
+                                                                                  rel=1e-8)
+
+
+def test_a_polished_osqp_answer_is_not_snapped_to_its_tolerance():
+    """The two-variable QP's answer is exact once OSQP's polish succeeds: its sub-tol changes
+    of h are kept (formulations.moving_grid_linear._resolved), so the approach to h_e does not
+    freeze 5.7e-6 short of it at tol = 1e-6, as it did when every change below tol was
+    snapped; enumeration's answer (tol 1e-9) reaches the same thickness."""
+    scene = TRENTO.replace(walls=Walls(1e-2, 0.3))
+    h_e = scene.h_e(0.0)
+    h = {s: run(scene, solver=s, t_end=5.0, dt=0.01).h[-1] for s in ("osqp", "enumeration")}
+    assert h["osqp"] == pytest.approx(h_e, rel=1e-9)
+    assert h["osqp"] == pytest.approx(h["enumeration"], rel=1e-10)
