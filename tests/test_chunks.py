@@ -214,3 +214,19 @@ def test_save_and_landmark_indices_are_the_nearest_grid_times():
                *(0.5 * (t[1:4] + t[:3]))]
         assert _nearest(t, pts) == [int(np.argmin(np.abs(t - p))) for p in pts]
     assert _nearest(t, []) == []
+
+
+def test_the_benchmark_measures_both_routes_through_simulate():
+    """lcp_basal.bench.compiled's exact-loop rows (a smoke test: no timing is asserted, only
+    that every case ran both routes and the rows carry what the README reports)."""
+    from lcp_basal.bench import compiled
+    rows = compiled.loop_rows(quick=True, repeats=1)
+    keys = {(r["case"], r["N"]) for r in rows}
+    assert {(k, 200) for k in ("similarity", "series", "stop", "trento", "columbia")} <= keys
+    for key in keys:
+        routes = sorted(r["route"] for r in rows if (r["case"], r["N"]) == key)
+        assert routes == ["chunked", "per-step"], key
+    assert all(r["ok"] and np.isfinite(r["cost"]) and r["evaluations"] > 0 for r in rows)
+    assert all(np.isfinite(r["slope"]) for r in rows if r["case"] == "scaling")
+    t = compiled.target(rows)
+    assert t["pair"] == "moving_grid/enumeration" and np.isfinite(t["value"])

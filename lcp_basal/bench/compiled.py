@@ -44,7 +44,7 @@ import time
 
 import numpy as np
 
-__all__ = ["run", "loop_rows", "exact_rows", "breakdown_rows", "batch_rows", "compile_row",
+__all__ = ["run", "loop_rows", "target", "exact_rows", "breakdown_rows", "batch_rows", "compile_row",
            "QUICK_SIZES", "SIZES"]
 
 SIZES = (200, 1000, 10_000, 100_000)
@@ -143,6 +143,21 @@ def loop_rows(quick: bool = False, progress=None, repeats: int | None = None) ->
             for r in sc:
                 r["slope"] = slope
     return rows
+
+
+def target(rows) -> dict:
+    """Issue 15's first target from the ``exact-loop`` rows: the fastest exact pair's cost per
+    step at ``N = 200`` through the public loop (the chunked route; the largest over the cases,
+    so that every case meets it), in the layout of :func:`lcp_basal.bench.tables.targets`.
+    (The benchmark's cost table times steps from ``pose`` to ``read`` with an instrumented
+    formulation, which sees every step: the per-step route.)"""
+    vals = [r["cost"] for r in rows if r.get("section") == "exact-loop"
+            and r.get("route") == "chunked" and r.get("N") == 200 and r.get("case") != "scaling"
+            and math.isfinite(r["cost"])]
+    v = max(vals) if vals else math.nan
+    return {"target": "fastest exact pair <= 4x floor per step at N = 200 (through simulate, "
+                      "chunked; worst case)", "pair": "moving_grid/enumeration", "value": v,
+            "met": v <= 4}
 
 
 def _row(section, case, rec, kernel) -> dict:
