@@ -192,3 +192,28 @@ def test_siconos_instances(path):
     else:
         assert sol.status is Status.SOLVED, sol.message
         assert sol.residuals.scaled <= sol.tol
+
+
+def test_the_compiled_refactorisation_inverts_the_basis_and_flags_a_singular_one(compiled):
+    """The loop LU of the compiled refactorisation (n <= _LOOP_LU_MAX) against LAPACK through
+    numpy, on random bases; an exactly singular basis (two equal z columns) is refused."""
+    import numba
+    K.get("numba")              # the loop forms are registered with the first compile
+
+    @numba.njit
+    def refactor(M, d, basis, q, BT, b):
+        return K._refactor(M, d, basis, q, BT, b)
+
+    rng = np.random.default_rng(7)
+    for n in (1, 3, 12, K._LOOP_LU_MAX, K._LOOP_LU_MAX + 5):
+        M, q, d = rng.standard_normal((n, n)), rng.standard_normal(n), rng.random(n) + 0.5
+        basis = rng.permutation(2 * n + 1)[:n].astype(np.int64)
+        BT, b = np.empty((n, n)), np.empty(n)
+        assert refactor(M, d, basis, q, BT, b)
+        CT = np.concatenate((np.eye(n), -M.T, -d.reshape(1, n)))
+        inv = np.linalg.inv(CT[basis])
+        assert np.allclose(BT, inv, rtol=0, atol=1e-9 * np.abs(inv).max()), n
+        assert np.allclose(b, q @ inv, rtol=0, atol=1e-9 * np.abs(q @ inv).max() + 1e-12)
+    M = np.ones((4, 4))                        # z_0 and z_1 have the same column
+    basis = np.array([4, 5, 2, 3], dtype=np.int64)
+    assert not refactor(M, np.ones(4), basis, np.ones(4), np.empty((4, 4)), np.empty(4))

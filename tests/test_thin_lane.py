@@ -194,8 +194,9 @@ def test_input_the_lane_does_not_take_is_solved_the_general_way():
     M, q = np.array([[2.0, 1.0], [1.0, 2.0]]), np.array([-5.0, -6.0])
     ro = M.copy()
     ro.flags.writeable = False
-    for Mx, qx in ((M.astype(np.int64), q), (M, q.reshape(2, 1)), (M, np.array([-5.0, 0, -6.0])[::2]),
-                   (ro, q), (M.astype(np.float32), q)):
+    strided = np.array([-5.0, 0.0, -6.0])[::2]
+    for Mx, qx in ((M.astype(np.int64), q), (M, q.reshape(2, 1)), (M, strided), (ro, q),
+                   (M.astype(np.float32), q)):
         assert _thin_lane.solve(Mx, qx) is None
         assert_same(lcp_basal.solve_lcp(Mx, qx), general(Mx, qx))
 

@@ -134,6 +134,21 @@ def _refactor(M, d, basis, q, BT, b):
     return True
 
 
+#: The compiled refactorisation inverts the basis by a loop LU (Gaussian elimination with
+#: partial pivoting) up to this size, and by LAPACK above it: at small n LAPACK's call (the
+#: copies, the workspace query, the allocations of numba's ``inv``) costs more than the
+#: arithmetic (measured: numba's ``inv`` 2.3 us against 1.0 us for the whole refactorisation
+#: at n = 12, 67-78 us against 58 us at n = 64).
+_LOOP_LU_MAX = 64
+
+
+def _lu_inverse(A, X):
+    """``X = A^-1`` by Gaussian elimination with partial pivoting, ``A`` overwritten; False if
+    a pivot is exactly zero (``A`` singular). Compiled path only (the Python path's
+    :func:`_refactor` calls LAPACK through numpy)."""
+    raise NotImplementedError("compiled path only")   # pragma: no cover
+
+
 # ---------------------------------------------------------------------------------------------
 # one body for both paths
 def _basic_z(basis, b, n, z):
@@ -425,13 +440,16 @@ def _register_loops(_overload):
                 else:
                     for i in range(n):
                         CB[kk, i] = -d[i]
-            try:
-                inv = np.linalg.inv(CB)
-            except Exception:     # singular
+            if n > _LOOP_LU_MAX:
+                try:
+                    inv = np.linalg.inv(CB)
+                except Exception:     # singular
+                    return False
+                for kk in range(n):
+                    for i in range(n):
+                        BT[kk, i] = inv[kk, i]
+            elif not _lu_inverse(CB, BT):
                 return False
-            for kk in range(n):
-                for i in range(n):
-                    BT[kk, i] = inv[kk, i]
             for i in range(n):
                 b[i] = 0.0
             for kk in range(n):
@@ -439,6 +457,47 @@ def _register_loops(_overload):
                 if qk != 0.0:
                     for i in range(n):
                         b[i] += qk * BT[kk, i]
+            return True
+        return impl
+
+    @_overload(_lu_inverse, jit_options=dict(_JIT_NO_ALLOC))
+    def _lu_inverse_loops(A, X):
+        def impl(A, X):
+            n = A.shape[0]
+            for k in range(n):
+                for c in range(n):
+                    X[k, c] = 0.0
+                X[k, k] = 1.0
+            for k in range(n):
+                p = k
+                amax = abs(A[k, k])
+                for i in range(k + 1, n):
+                    a = abs(A[i, k])
+                    if a > amax:
+                        amax, p = a, i
+                if not amax > 0.0:      # an exact zero pivot: singular (as LAPACK's getrf)
+                    return False
+                if p != k:
+                    for c in range(n):
+                        A[k, c], A[p, c] = A[p, c], A[k, c]
+                        X[k, c], X[p, c] = X[p, c], X[k, c]
+                piv = A[k, k]
+                for i in range(k + 1, n):
+                    f = A[i, k] / piv
+                    if f != 0.0:
+                        for c in range(k + 1, n):
+                            A[i, c] -= f * A[k, c]
+                        for c in range(n):
+                            X[i, c] -= f * X[k, c]
+            for k in range(n - 1, -1, -1):
+                for j in range(k + 1, n):
+                    a = A[k, j]
+                    if a != 0.0:
+                        for c in range(n):
+                            X[k, c] -= a * X[j, c]
+                piv = A[k, k]
+                for c in range(n):
+                    X[k, c] /= piv
             return True
         return impl
 
