@@ -52,7 +52,9 @@ COLUMNS = {
     "complementarity": ("stat", "problem units", "complementarity residual z.w of the step's "
                                                  "problem; NaN at t = 0"),
     "setup_time": ("stat", "s", "solver setup time in the step; NaN at t = 0"),
-    "solve_time": ("stat", "s", "solver time in the step, setup excluded; NaN at t = 0"),
+    "solve_time": ("stat", "s", "solver time in the step, setup excluded (a step taken in a "
+                                "chunk of fixed steps: the chunk's wall time over its solved "
+                                "steps); NaN at t = 0"),
     "iterations": ("int", "1", "solver iterations in the step (all its solves)"),
     "solves": ("int", "1", "solves in the step, re-poses included (0: the formulation took "
                            "the step itself)"),
