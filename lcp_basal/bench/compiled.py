@@ -10,7 +10,10 @@ before (:mod:`lcp_basal.bench.floor`):
   ``(W_n - W_1)/(n - 1)`` from the wall times of an ``n``-step and a one-step run (so the
   run's fixed cost -- the scene, the plugins, the initial state, assembling the result -- is
   left out, and everything a step costs is in: pose, search, the core's residual check and
-  verdict, read, the loop's bookkeeping and the record), the median of a few repeats. The
+  verdict, read, the loop's bookkeeping and the record), the median over a few repeats (each
+  with the floor measured just before; ``W_1`` the least of the repeats' one-step runs, and a
+  garbage collection before every timed run, so that a full collection owed to earlier
+  allocations is not timed in a run that allocates little). The
   ``chunked`` route is the default (the loop hands the compiled kernel runs of consecutive
   steps, :mod:`lcp_basal.stepping`); ``per-step`` is ``MovingGrid(chunked=False)``. On the five
   benchmark cases at ``N = 200`` (their ``dt0``, ``t_end`` and save times) and on the scaling
@@ -39,6 +42,7 @@ this process and whether numba's on-disk cache served them. :func:`run` returns 
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import time
 
@@ -109,6 +113,9 @@ def loop_rows(quick: bool = False, progress=None, repeats: int | None = None) ->
             opts = {"kernel": "numba", "chunked": route == "chunked"}
 
             def wall(t):
+                # a collection first, so that a full one triggered by earlier allocations (a
+                # few ms: 2.5 floors a step over 400 chunked steps) is not timed here
+                gc.collect()
                 t0 = time.perf_counter()
                 res = lcp_basal.simulate(scene, "moving_grid", "enumeration", cells=N, dt=dt,
                                          t_end=t, save_times=tuple(s for s in times if s <= t),
@@ -116,14 +123,18 @@ def loop_rows(quick: bool = False, progress=None, repeats: int | None = None) ->
                 return time.perf_counter() - t0, res
 
             wall(dt)  # warm: the kernels loaded, the grid constants of N cached
-            costs, wholes = [], []
+            w1s, wns, fls = [], [], []
             for _ in range(repeats):
-                fl = measure_floor(N, repeats=15 if N < 10_000 else 31).median
-                w1, _ = wall(dt)
+                fls.append(measure_floor(N, repeats=15 if N < 10_000 else 31).median)
+                w1s.append(wall(dt)[0])
                 wn, res = wall(t_end)
-                n = res.status.size
-                costs.append((wn - w1) / max(n - 1, 1) / fl)
-                wholes.append(wn / n / fl)
+                wns.append(wn)
+            n = res.status.size
+            # the run's fixed cost is the least one-step run (a load spike only adds to it)
+            w1 = min(w1s)
+            costs = [(wn - w1) / max(n - 1, 1) / fl for wn, fl in zip(wns, fls)]
+            wholes = [wn / n / fl for wn, fl in zip(wns, fls)]
+            fl = fls[-1]
             solved = np.asarray(res.solves) > 0
             rows.append({"section": "exact-loop", "case": key, "kernel": "numba",
                          "route": route, "N": N, "K": 1, "steps": n, "floor_us": fl * 1e6,
