@@ -108,6 +108,14 @@ def _fingerprint(*modules) -> str | None:
 
 
 def _build(nb):
+    """``(lane, stats)``: the compiled lane and how it was obtained (the build hook of
+    :data:`LANE`).
+
+    The body's globals are a dict of its own that binds ``_pivots`` and ``_residual`` to the
+    two compiled kernels, rather than closure cells: numba's cache key pickles the closure,
+    and a compiled function pickles differently in every process (the cache would never
+    hit), while the fingerprint and the settings in the closure pickle the same.
+    """
     t0 = time.perf_counter()
     # the lane runs this solver's kernel with its default settings (looked up by name only
     # here, on the first call; solve() checks that "lemke" still names this class)
