@@ -204,7 +204,7 @@ def solve(M: np.ndarray, q: np.ndarray, solver: str = "lemke") -> Solution | Non
     if code == BAD:
         return None
     # the rest as on the general path: the solver's claim (and polish), the core's judge
-    z, status, message = lemke._outcome(M, q, code, pivots, z, basis)
+    z, status, message = lemke._outcome(M, q, code, pivots, z, basis, "numba")
     sol = new_solution(z, status, message, pivots, 0.0, _clock() - t0, None, info, None)
     return judge(LCP(M, q), sol, tol, name)
 

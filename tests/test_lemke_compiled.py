@@ -217,3 +217,27 @@ def test_the_compiled_refactorisation_inverts_the_basis_and_flags_a_singular_one
     M = np.ones((4, 4))                        # z_0 and z_1 have the same column
     basis = np.array([4, 5, 2, 3], dtype=np.int64)
     assert not refactor(M, np.ones(4), basis, np.ones(4), np.empty((4, 4)), np.empty(4))
+
+
+def test_the_compiled_polish_solve_matches_lapack_and_refuses_a_singular_block(compiled):
+    """The polish of a compiled solve (K._lu_polish, a loop LU plus one refinement step)
+    against LAPACK through numpy; an exactly singular block leaves the answer unpolished."""
+    fn, name = K.POLISH_KERNEL.get("numba")
+    assert name == "numba"
+    rng = np.random.default_rng(11)
+    for m in (1, 2, 7, 60, 150):
+        A = rng.standard_normal((m, m)) + 0.1 * np.eye(m)
+        qa = rng.standard_normal(m)
+        za = np.empty(m)
+        assert fn(A, qa, za)
+        ref = np.linalg.solve(A, -qa)
+        cond = np.linalg.cond(A)
+        assert np.allclose(za, ref, rtol=0, atol=1e-13 * cond * max(1.0, np.abs(ref).max()))
+    S = np.ones((3, 3))
+    assert not fn(S, np.ones(3), np.empty(3))
+    # through polish: an LCP whose basic solution is polished gives the same answer both ways
+    M, q = np.diag([1e-8, 1.0, 1e6]), np.array([-1.0, -2.0, -3.0])
+    z, basis = np.array([1e8, 2.0, 3e-6]) * (1 + 1e-9), np.array([3, 4, 5])
+    a = K.polish(M, q, z, basis, "numba")
+    b = K.polish(M, q, z, basis, "python")
+    assert np.allclose(a, b, rtol=1e-15, atol=0) and np.allclose(M @ a + q, 0, atol=1e-9)

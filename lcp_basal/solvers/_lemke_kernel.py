@@ -13,9 +13,11 @@ make the same pivots and give the same answer to round-off (the order of the sum
 matrix-vector product differs: BLAS there, a fixed order here); ``tests/test_lemke_compiled.py``
 checks it.
 
-The polish (:func:`polish`, numpy, the same for both paths) runs after the kernel, and only
-when the kernel says so (:data:`POLISH`: the basic solution is not at round-off). It is not
-compiled: it is rarely needed, and LAPACK's solve in numba would double the compile time.
+The polish (:func:`polish`, numpy around one linear solve) runs after the kernel, and only
+when the kernel says so (:data:`POLISH`: the basic solution is not at round-off). After the
+compiled pivots its solve is compiled too (:func:`_lu_polish`, a loop LU of its own, not
+LAPACK: LAPACK's threaded solve stalls on a machine whose cores are busy, and LAPACK in numba
+would double the compile time); after the Python pivots it is LAPACK's, through numpy.
 
 State
 -----
@@ -170,10 +172,11 @@ def _natural(M, q, x):
     return float(np.max(r)), float(np.max(r / s))
 
 
-def polish(M, q, z, basis):
-    """The polish of a solution (numpy, for both paths, after :data:`POLISH`): with ``alpha``
-    the basic ``z``, solve ``M[alpha, alpha] z_alpha = -q_alpha`` directly (plus one refinement
-    step) and keep it when it lowers the natural-map residual."""
+def polish(M, q, z, basis, kernel="python"):
+    """The polish of a solution (after :data:`POLISH`): with ``alpha`` the basic ``z``, solve
+    ``M[alpha, alpha] z_alpha = -q_alpha`` directly (plus one refinement step) and keep it when
+    it lowers the natural-map residual. ``kernel="numba"`` (the compiled pivots' polish) solves
+    by the compiled :func:`_lu_polish`, otherwise by LAPACK through numpy."""
     n = q.size
     nat_z = _natural(M, q, z)[0]
     sel = (basis >= n) & (basis < 2 * n)
@@ -182,16 +185,80 @@ def polish(M, q, z, basis):
         return z
     Ma = M[np.ix_(alpha, alpha)]
     qa = q[alpha]
-    try:
-        za = np.linalg.solve(Ma, -qa)
-        za += np.linalg.solve(Ma, -qa - Ma @ za)      # one refinement step
-    except np.linalg.LinAlgError:
-        return z
+    if kernel == "numba":
+        za = np.empty(alpha.size)
+        if not POLISH_KERNEL.get("numba")[0](Ma, qa, za):
+            return z
+    else:
+        try:
+            za = np.linalg.solve(Ma, -qa)
+            za += np.linalg.solve(Ma, -qa - Ma @ za)      # one refinement step
+        except np.linalg.LinAlgError:
+            return z
     zp = np.zeros(n)
     zp[alpha] = za
     if _natural(M, q, zp)[0] < nat_z:
         return zp
     return z
+
+
+def _lu_polish(A, qa, za):
+    """``za = A^-1 (-qa)`` plus one refinement step, by Gaussian elimination with partial
+    pivoting (``A`` is not changed); False if a pivot is exactly zero (``A`` singular, where
+    LAPACK's ``gesv`` raises). Compiled (:data:`POLISH_KERNEL`): LAPACK's threaded
+    factorisation of the same matrix, on a machine whose cores are busy, waited 190 ms per
+    solve at m = 150 (random PSD n = 300) against 0.3 ms on one thread."""
+    m = qa.shape[0]
+    LU = A.copy()
+    piv = np.empty(m, dtype=np.int64)
+    for k in range(m):
+        p = k
+        amax = abs(LU[k, k])
+        for i in range(k + 1, m):
+            a = abs(LU[i, k])
+            if a > amax:
+                amax, p = a, i
+        if not amax > 0.0:
+            return False
+        piv[k] = p
+        if p != k:
+            for c in range(m):
+                LU[k, c], LU[p, c] = LU[p, c], LU[k, c]
+        pv = LU[k, k]
+        for i in range(k + 1, m):
+            f = LU[i, k] / pv
+            LU[i, k] = f
+            if f != 0.0:
+                for c in range(k + 1, m):
+                    LU[i, c] -= f * LU[k, c]
+    rhs = np.empty(m)
+    for i in range(m):
+        za[i] = 0.0
+        rhs[i] = -qa[i]
+    for step in range(2):           # the solve, then one refinement step
+        if step == 1:
+            for i in range(m):
+                r = -qa[i]
+                for j in range(m):
+                    r -= A[i, j] * za[j]
+                rhs[i] = r
+        for k in range(m):
+            p = piv[k]
+            if p != k:
+                rhs[k], rhs[p] = rhs[p], rhs[k]
+        for i in range(m):
+            r = rhs[i]
+            for j in range(i):
+                r -= LU[i, j] * rhs[j]
+            rhs[i] = r
+        for i in range(m - 1, -1, -1):
+            r = rhs[i]
+            for j in range(i + 1, m):
+                r -= LU[i, j] * rhs[j]
+            rhs[i] = r / LU[i, i]
+        for i in range(m):
+            za[i] += rhs[i]
+    return True
 
 
 def default_limit(n):
@@ -551,6 +618,17 @@ KERNEL = _compiled.Kernel(
     "the Lemke pivoting kernel", lemke_kernel,
     "Tuple((int64, int64))(float64[:, :], float64[::1], float64[::1], float64, float64, int64, "
     "int64, float64[::1], int64[::1])", _warmup, prepare=_prepare, owner="lemke")
+
+
+def _warmup_polish(fn):
+    fn(np.array([[2.0, 1.0], [1.0, 2.0]]), np.array([-5.0, -6.0]), np.empty(2))
+
+
+#: The compiled solve of the polish (a code cache, like :data:`KERNEL`), compiled on the first
+#: polish of a compiled solve.
+POLISH_KERNEL = _compiled.Kernel(
+    "the Lemke polish solve", _lu_polish, "boolean(float64[:, ::1], float64[::1], float64[::1])",
+    _warmup_polish, owner="lemke")
 
 
 def get(kind: str = "auto"):

@@ -206,17 +206,17 @@ class Lemke(Solver):
         code, pivots = fn(M, q, d, self.pivot_tol, self.tie_tol, self.refactor_every or 0,
                           self.max_iter or 0, z, basis)
         pivots = int(pivots)
-        return (*self._outcome(M, q, code, pivots, z, basis), pivots, kernel)
+        return (*self._outcome(M, q, code, pivots, z, basis, kernel), pivots, kernel)
 
-    def _outcome(self, M, q, code, pivots, z, basis):
-        """``(z, status, message)``: the claim of the kernel's exit ``code`` after ``pivots``
-        pivots (``z``, ``basis``: its outputs; the polish runs here when the code asks for
-        it). Shared with the thin lane of :func:`lcp_basal.solve_lcp`, which runs the same
-        kernel, so that both make the same claims with the same messages."""
+    def _outcome(self, M, q, code, pivots, z, basis, kernel):
+        """``(z, status, message)``: the claim of the ``kernel``'s exit ``code`` after
+        ``pivots`` pivots (``z``, ``basis``: its outputs; the polish runs here when the code
+        asks for it). Shared with the thin lane of :func:`lcp_basal.solve_lcp`, which runs the
+        same compiled kernel, so that both make the same claims with the same messages."""
         if code == _kernel.SOLVED:
             return z, Status.SOLVED, SOLVED_MESSAGE
         if code == _kernel.POLISH:
-            return _kernel.polish(M, q, z, basis), Status.SOLVED, SOLVED_MESSAGE
+            return _kernel.polish(M, q, z, basis, kernel), Status.SOLVED, SOLVED_MESSAGE
         if code == _kernel.TRIVIAL:
             return z, Status.SOLVED, TRIVIAL_MESSAGE
         n = q.size
