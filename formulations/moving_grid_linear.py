@@ -151,6 +151,9 @@ LAG_ERROR_MAX = 0.25
 
 #: Largest ratio ``dt / t_v`` of the step to the viscous time of the layer at ``h^n``.
 VISCOUS_RATIO_MAX = 1.0
+#: A lagged profile whose smallest velocity is below ``-REVERSE_FLOW`` times its largest speed
+#: reverses the flow (beyond round-off): the step is taken fully implicitly (``read``).
+REVERSE_FLOW = 1e-9
 
 _ON_INVALID = ("warn", "raise", "ignore")
 
@@ -479,9 +482,15 @@ class MovingGridLinear(MovingGrid):
 
     def read(self, scene, state, problem, solution, t_new: float):
         record = _record(state)
-        if not isinstance(problem, MovingGridLinearStep):  # the step from rest (a Request)
+        if not isinstance(problem, MovingGridLinearStep):
+            # a fully implicit step (a Request): the step from rest, or one the lag does not
+            # define (k < 0, a reversed profile), which pose/read reported as a violation
             new = MovingGrid.read(self, scene, state, problem, solution, t_new)
-            return replace(new, data=replace(record, h_ref=max(record.h_ref, new.h)))
+            record = replace(record, h_ref=max(record.h_ref, new.h))
+            if not problem.from_rest and self.on_invalid != "ignore":
+                record = replace(record, warned=record.warned or self.on_invalid == "warn",
+                                 violations=record.violations + 1)
+            return replace(new, data=record)
         v, h = problem.velocities(solution.z)
         nl = problem.step
         if problem.H is not None and h > problem.H:
@@ -496,6 +505,19 @@ class MovingGridLinear(MovingGrid):
         h = settle(nl, h, _resolved(solution, tol))
         if h == 0.0:
             v = np.zeros_like(v)
+        if h > 0.0 and v.size and float(v.min()) < -REVERSE_FLOW * float(np.abs(v).max()):
+            # v = v0 + (e - d) v1 with the lagged coefficients can overshoot through zero where
+            # the implicit profile comes to rest (a decelerating floor-bound layer detraining:
+            # fragile bed, H = 1 m, 25 -> 6 deg, ended with the whole layer at -7 mm/s, and h
+            # 0.29 m where moving_grid arrests): the lag does not define such a step, and it is
+            # taken fully implicitly, as a step with k < 0 is
+            self._violation(state, t_new, (
+                f"the lagged profile reverses the flow (u_min = {float(v.min()):.3g} m/s, "
+                f"|u|_max = {float(np.abs(v).max()):.3g} m/s); this step is taken fully "
+                f"implicitly (moving_grid's step, solved by {self.start_solver!r})"),
+                "a smaller step dt")
+            return Request(nl, solver=self.start_solver,
+                           reason="the lagged profile reverses the flow")
         mode = "rest" if h == 0.0 else _classify(nl, v, h, tol)
         e = max(h - problem.h_n, 0.0) / problem.dt
         d = max(problem.h_n - h, 0.0) / problem.dt

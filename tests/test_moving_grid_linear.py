@@ -213,20 +213,34 @@ NONCONVEX = lcp_basal.Scene(
 
 
 class _Recording(MovingGridLinear):
-    """Keeps what every step posed (in a class-level list: the loop may copy the instance)."""
+    """Keeps what every step posed (in class-level lists: the loop may copy the instance), and
+    the time of the step being posed."""
 
     posed = []
+    t_new = [None]
 
     def pose(self, scene, state, t_new, dt):
+        _Recording.t_new[0] = t_new
         posed = super().pose(scene, state, t_new, dt)
         _Recording.posed.append((t_new, posed))
         return posed
 
 
-def test_a_nonconvex_lagged_step_is_taken_fully_implicitly_by_every_solver():
-    """Before, OSQP failed this step ("problem non convex"), Lemke ended on a secondary ray, and
-    enumeration returned one of the two solutions of the lagged LCP; now the fully implicit
-    step (the start solver's) is taken, and the three solvers give the same run."""
+def test_a_nonconvex_lagged_step_is_taken_fully_implicitly_by_every_solver(monkeypatch):
+    """k < 0 (thickening would raise the lagged basal shear): OSQP failed such a step
+    ("problem non convex"), Lemke ended on a secondary ray, and enumeration returned one of the
+    two solutions of the lagged LCP. The stress suite's scene that reached it (NONCONVEX) got
+    there through a lagged step whose profile reversed, which is now itself taken fully
+    implicitly (below), so the sign is forced here on the steps to 0.53 and 0.53125 s: they are
+    posed for the start solver, reported, and the three solvers give the same run."""
+    original = MovingGridLinearStep.__init__
+
+    def forced(self, nonlinear):
+        original(self, nonlinear)
+        if 0.515 < _Recording.t_new[0] <= 0.535:
+            self.convex = False
+
+    monkeypatch.setattr(MovingGridLinearStep, "__init__", forced)
     runs = {}
     for solver in ("osqp", "lemke", "enumeration"):
         _Recording.posed = []
@@ -237,13 +251,11 @@ def test_a_nonconvex_lagged_step_is_taken_fully_implicitly_by_every_solver():
         assert res.success, res.message
         requests = [(t, p) for t, p in _Recording.posed
                     if isinstance(p, Request) and "not convex" in p.reason]
-        assert requests, f"{solver}: no step had k < 0"
+        assert [t for t, _ in requests] == pytest.approx([0.53, 0.53125])  # a breakpoint at 0.53125
         assert all(isinstance(p.problem, MovingGridStep) and p.solver == "enumeration"
                    for _, p in requests)
-        assert requests[0][0] == pytest.approx(0.53125)
         msgs = [str(w.message) for w in validity_warnings(record)]
-        assert len(msgs) == 1   # one per run: the first violation (here the lag estimate)
-        assert np.all(np.concatenate([p.u for p in res.profiles]) >= 0.0)
+        assert any("not a convex QP" in m and "fully implicitly" in m for m in msgs)
         runs[solver] = res
     for solver in ("osqp", "lemke"):
         np.testing.assert_allclose(runs[solver].h, runs["enumeration"].h, rtol=1e-9, atol=0)
@@ -292,3 +304,30 @@ def test_a_polished_osqp_answer_is_not_snapped_to_its_tolerance():
     h = {s: run(scene, solver=s, t_end=5.0, dt=0.01).h[-1] for s in ("osqp", "enumeration")}
     assert h["osqp"] == pytest.approx(h_e, rel=1e-9)
     assert h["osqp"] == pytest.approx(h["enumeration"], rel=1e-10)
+
+
+def test_a_lagged_profile_that_reverses_the_flow_is_taken_fully_implicitly():
+    """Found by the stress suite's property test: a floor-bound fragile layer lowered from 25
+    to 6 deg detrains to rest; the lagged profile of its arrest step overshot through zero
+    (the whole layer at -7 mm/s, h = 0.29 m where moving_grid arrests); that step is now the
+    fully implicit one, reported once, and the run ends at rest as moving_grid's does."""
+    scene = lcp_basal.Scene(
+        grains=Grains(0.25, 0.25, 0.0625), bed=lcp_basal.Bed("fragile"),
+        protocol=lcp_basal.Protocol(((0.0, 5.0, 0.0), (0.0546875, 25.0, 0.0),
+                                     (0.453125, 6.0, 0.0))),
+        initial=InitialState("rest"), floor=lcp_basal.Floor(1.0),
+        run=lcp_basal.RunSettings(t_end=1.0, dt=0.01, cells=32, save_times=(0.3, 0.6)))
+    ref = lcp_basal.simulate(scene, progress=False)
+    for solver in ("osqp", "enumeration"):
+        with warnings.catch_warnings(record=True) as record:
+            warnings.simplefilter("always")
+            res = lcp_basal.simulate(scene, "moving_grid_linear", solver, progress=False)
+        (w,) = validity_warnings(record)
+        assert "reverses the flow" in str(w.message) and "fully implicitly" in str(w.message)
+        assert all(float(p.u.min()) >= 0.0 for p in res.profiles)
+        assert res.h[-1] == ref.h[-1] == 0.0 and res.mode[-1] == "rest"
+        # both arrest in the last step; before it the lag's first-order error while
+        # detraining (it detrains later: 0.43 m against 0.30 m a step before the arrest)
+        assert res.h[-2] > 0.0 and ref.h[-2] > 0.0
+        on_floor = res.t < 0.45
+        np.testing.assert_allclose(res.h[on_floor], ref.h[on_floor], rtol=1e-12, atol=0)

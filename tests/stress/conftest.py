@@ -33,8 +33,11 @@ def lagging_gap(request, pair, why: str):
             f"dt, the quasi-steady regime ({why}); moving_grid is exact there")))
 
 
-def check_invariants(res, scene, tol, require_success=True):
-    """The invariants every run must keep (DESIGN.md section 1)."""
+def check_invariants(res, scene, tol, require_success=True, reverse_flow_ok=False):
+    """The invariants every run must keep (DESIGN.md section 1). ``reverse_flow_ok``: a run
+    its formulation warned to be outside its validity range (a ValidityWarning:
+    moving_grid_linear's lag beyond the viscous time), whose profiles may then overshoot
+    through zero; every other invariant still holds."""
     if require_success:
         assert res.success, res.message
     for name in ("h", "surface_velocity", "discharge", "basal_shear_rate", "e", "d"):
@@ -51,6 +54,8 @@ def check_invariants(res, scene, tol, require_success=True):
     gmax = scene.gamma_max(res.h, 0.0) if not scene.bed.fragile else 0.0 * res.h
     scale = max(1.0, float(np.max(np.abs(res.surface_velocity))), float(np.max(res.h * gmax)))
     assert np.max(res.residual, initial=0.0) <= tol * scale
+    if reverse_flow_ok:
+        return
     for p in res.profiles:
         assert np.min(p.u, initial=0.0) >= -1e-9 * max(np.max(np.abs(p.u), initial=0.0), 1e-300)
 

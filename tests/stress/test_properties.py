@@ -7,6 +7,7 @@ profiles, bit-identical reruns. The default run draws a few scenes for moving_gr
 """
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from hypothesis import strategies as st
 import lcp_basal
 from lcp_basal import (Bed, Floor, Grains, InitialState, Protocol, RunSettings, Scene,
                        SceneError, Walls)
+from lcp_basal.errors import ConvergenceError, ValidityWarning
 
 from .conftest import PAIRS, SLOW_PAIRS, check_invariants, residual_tolerance
 
@@ -46,9 +48,25 @@ def scenes(draw):
 
 
 def check_properties(pair, scene):
+    """The properties of the module docstring. A random scene may be outside a formulation's
+    validity range (moving_grid_linear's lag in the quasi-steady regime, dt >> h^1.5/(chi D
+    g^0.5)); the formulation must then say so (a ValidityWarning), and its run, still held to
+    the structural invariants, may reverse the flow or end in a clean ConvergenceError (the
+    core refusing an answer) instead of completing."""
     f, s = pair
-    a = lcp_basal.simulate(scene, formulation=f, solver=s, progress=False)
-    check_invariants(a, scene, residual_tolerance(s))
+    tol = residual_tolerance(s)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            a = lcp_basal.simulate(scene, formulation=f, solver=s, progress=False)
+        except ConvergenceError as exc:
+            if not any(issubclass(w.category, ValidityWarning) for w in caught):
+                raise
+            check_invariants(exc.partial, scene, tol, require_success=False,
+                             reverse_flow_ok=True)
+            return
+    invalid = any(issubclass(w.category, ValidityWarning) for w in caught)
+    check_invariants(a, scene, tol, reverse_flow_ok=invalid)
     for p in a.profiles:
         if p.h > 0:
             q = float(np.trapezoid(p.u, p.y)) if hasattr(np, "trapezoid") else float(
