@@ -225,6 +225,11 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
     summary["scaling"] = sc_rows
     summary["slopes"] = slopes
     summary["targets"] = tables.targets(summary["costs"], summary["work_precision"])
+    if compiled_rows:
+        # issue 15's first target through the public loop: the cost table's instrumented
+        # formulation sees every step, so it times the per-step route, not the chunked one
+        from .compiled import target
+        summary["targets"].insert(1, target(compiled_rows))
     # files
     all_recs = recs + sc_recs
     tables.write_csv(out / "runs.csv", [r.row() for r in all_recs])

@@ -256,8 +256,8 @@ def targets(cost_rows, wp_rows) -> list[dict]:
 
     out = []
     v, p = best(lambda q: q.split("/")[1] in EXACT_SOLVERS)
-    out.append({"target": "fastest exact pair <= 4x floor per step at N = 200", "pair": p,
-                "value": v, "met": v <= 4})
+    out.append({"target": "fastest exact pair <= 4x floor per step at N = 200 (cost table: "
+                          "instrumented, per-step route)", "pair": p, "value": v, "met": v <= 4})
     v, p = best(lambda q: q.endswith("/casadi_newton"))
     out.append({"target": "casadi_newton <= 15x", "pair": p, "value": v, "met": v <= 15})
     v, p = best(lambda q: q.endswith("/osqp"))
