@@ -42,6 +42,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _compiled
+from ..problems._linear_kernel import linear_residuals
 
 __all__ = ["SOLVED", "TRIVIAL", "MAX_ITER", "RAY", "SINGULAR", "POLISH", "lemke_kernel",
            "polish", "default_limit", "get", "numba_available", "compile_stats",
@@ -178,7 +179,13 @@ def polish(M, q, z, basis, kernel="python"):
     it lowers the natural-map residual. ``kernel="numba"`` (the compiled pivots' polish) solves
     by the compiled :func:`_lu_polish`, otherwise by LAPACK through numpy."""
     n = q.size
-    nat_z = _natural(M, q, z)[0]
+    if kernel == "numba":   # no BLAS on the compiled path (see _lu_polish): the core's
+        def natural(x):     # compiled residual, whose natural map is _natural's
+            return linear_residuals(M, q, x, kernel="numba").natural
+    else:
+        def natural(x):
+            return _natural(M, q, x)[0]
+    nat_z = natural(z)
     sel = (basis >= n) & (basis < 2 * n)
     alpha = np.sort(basis[sel] - n)
     if alpha.size == 0:
@@ -197,7 +204,7 @@ def polish(M, q, z, basis, kernel="python"):
             return z
     zp = np.zeros(n)
     zp[alpha] = za
-    if _natural(M, q, zp)[0] < nat_z:
+    if natural(zp) < nat_z:
         return zp
     return z
 
