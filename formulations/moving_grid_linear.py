@@ -139,8 +139,10 @@ from scipy.linalg import lapack
 from lcp_basal.errors import ConvergenceError, ProblemDataError, SettingError, ValidityWarning
 from lcp_basal.formulation import Request, State
 from lcp_basal.problems import QP, Residuals
+from lcp_basal.solution import new_residuals
 from lcp_basal_formulations import _lagged_kernel
-from lcp_basal_formulations.moving_grid import MovingGrid, MovingGridStep, _classify, settle
+from lcp_basal_formulations.moving_grid import (MovingGrid, MovingGridStep, _classify, _nodes,
+                                                 settle)
 
 __all__ = ["MovingGridLinear", "MovingGridLinearStep", "LagRecord", "LAG_ERROR_MAX",
            "VISCOUS_RATIO_MAX"]
@@ -302,57 +304,26 @@ class MovingGridLinearStep(QP):
         """The core's KKT residuals of ``(x, y)`` (:meth:`QP.residuals`, the same definition
         and the same operations: :meth:`~lcp_basal.problems.kkt.KKTLayout.residuals` on this
         QP's rows ``x_e >= 0``, ``x_d >= 0``, ``lo <= x_e - x_d [<= up]``), written out in
-        float arithmetic: 1.5 gtsv floors at N = 200 instead of 18-30 for the generic
-        evaluation's forty small numpy operations. ``tests/test_osqp_lean.py`` checks both
-        agree (to 1e-15 of each row's scale) at random points, feasible or not. Without a dual,
-        or for a point that is not two finite numbers, the generic evaluation."""
+        float arithmetic (:func:`lcp_basal_formulations._lagged_kernel.kkt`, compiled where
+        numba is): 0.4 gtsv floors at N = 200 (1.5 interpreted) instead of 18-30 for the
+        generic evaluation's forty small numpy operations. ``tests/test_osqp_lean.py`` checks
+        both agree (to 1e-15 of each row's scale) at random points, feasible or not, and the
+        compiled body equals the interpreted one to the bit. Without a dual, or for a point
+        that is not two finite numbers, the generic evaluation."""
         if y is None or len(x) != 2 or len(y) != 3:
             return QP.residuals(self, x, y)
         xe, xd = float(x[0]), float(x[1])
         y0, y1, y2 = float(y[0]), float(y[1]), float(y[2])
         if not math.isfinite(xe + xd + y0 + y1 + y2):
             return QP.residuals(self, x, y)
-        p, qe, qd, lo, up = self._p, self._qe, self._qd, self._lo, self._up
-        floor = up != math.inf
-        # KKT pair multipliers (OSQP's dual, lower rows h = -1, the upper row h = +1, >= 0)
-        l0, l1, l2 = max(-y0, 0.0), max(-y1, 0.0), max(-y2, 0.0)
-        l3 = max(y2, 0.0) if floor else 0.0
-        k0, k1, k2 = -l0, -l1, -l2 + l3  # the dual rebuilt from them
-        ax = xe - xd
-        # F: P x + q + A'y (the free rows), then the rows' slacks
-        F = [p * xe + -p * xd + qe + (k0 + k2), -p * xe + p * xd + qd + (k1 - k2),
-             xe, xd, ax - lo]
-        if not math.isfinite(F[0] + F[1] + F[4]):
+        # the rows written out in float arithmetic (_lagged_kernel._kkt), compiled where numba
+        # is: 0.4 floors instead of 1.5 interpreted
+        nat, comp, eqs, sc, finite = _lagged_kernel.kkt(
+            self._p, self._qe, self._qd, self._lo, self._up, xe, xd, y0, y1, y2)
+        if not finite:
             inf = math.inf
-            return Residuals(inf, inf, inf, inf, inf)
-        a2 = l2 + l3
-        axa = abs(xe) + abs(xd)
-        pa = abs(p) * axa
-        # each row against max(1, |q_K|, its terms), as KKTLayout.residuals; written out row by
-        # row (a loop over lists cost twice as much)
-        F0, F1 = F[0], F[1]
-        s0 = max(1.0, abs(qe), pa + (l0 + a2))
-        s1 = max(1.0, abs(qd), pa + (l1 + a2))
-        t0, t1 = xe / s0, xd / s1
-        nat = max(abs(xe - (xe - F0)), abs(xd - (xd - F1)))
-        sc = max(abs(t0 - (t0 - F0 / s0)), abs(t1 - (t1 - F1 / s1)))
-        comp = 0.0
-        pairs = ((l0, xe, max(1.0, abs(xe))), (l1, xd, max(1.0, abs(xd))),
-                 (l2, ax - lo, max(1.0, abs(lo), axa)))
-        if floor:
-            pairs += ((l3, up - ax, max(1.0, abs(up), axa)),)
-        for zi, Fi, si in pairs:  # 0 <= lam_i ⊥ F_i >= 0
-            w = zi - Fi
-            nat = max(nat, abs(zi - (w if w > 0.0 else 0.0)))
-            zt = zi / si
-            w = zt - Fi / si
-            sc = max(sc, abs(zt - (w if w > 0.0 else 0.0)))
-            comp = max(comp, abs(zi * (Fi if Fi > 0.0 else 0.0)))
-        if not math.isfinite(sc):
-            sc = math.inf
-        eqs = max(abs(F0), abs(F1))
-        return Residuals(natural=nat, feasibility=0.0, complementarity=comp, equations=eqs,
-                         scaled=sc)
+            return new_residuals(inf, inf, inf, inf, inf)
+        return new_residuals(nat, 0.0, comp, eqs, sc)
 
     def velocities(self, x) -> tuple[np.ndarray, float]:
         """Velocities [m/s] and new thickness [m] from the QP's ``x = (e, d)/R``."""
@@ -491,8 +462,10 @@ class MovingGridLinear(MovingGrid):
                 record = replace(record, warned=record.warned or self.on_invalid == "warn",
                                  violations=record.violations + 1)
             return replace(new, data=record)
-        v, h = problem.velocities(solution.z)
         nl = problem.step
+        z = solution.z
+        sigma = (float(z[0]) - float(z[1])) * problem.rate_scale
+        h = problem.h_n + problem.dt * sigma  # as velocities(z)
         if problem.H is not None and h > problem.H:
             h = problem.H  # round-off above the floor row's bound
         # snap and label with the verdict's tolerance, as moving_grid does: a solver that
@@ -503,22 +476,30 @@ class MovingGridLinear(MovingGrid):
         if nl.H is not None and abs(h - nl.H) <= max(tol, 1e-12) * max(nl.h_n, h, nl.h_scale):
             h = nl.H
         h = settle(nl, h, _resolved(solution, tol))
-        if h == 0.0:
-            v = np.zeros_like(v)
-        if h > 0.0 and v.size and float(v.min()) < -REVERSE_FLOW * float(np.abs(v).max()):
+        # the profile v0 + sigma v1 (its extremes, shear rates and discharge) in one compiled
+        # pass where numba is (_lagged_kernel.profile), else numpy (velocities, _make_state)
+        made = _lagged_kernel.profile(problem.v0, problem.v1, sigma, h, _nodes(self.cells)) \
+            if h > 0.0 and nl.kernels is not None else None
+        if made is not None:
+            u, y, vmin, vabs, smax, q = made
+        else:
+            v = problem.v0 + sigma * problem.v1 if h > 0.0 else np.zeros_like(problem.v0)
+            vmin = float(v.min()) if v.size else 0.0
+            vabs = float(np.abs(v).max()) if v.size else 0.0
+        if h > 0.0 and vmin < -REVERSE_FLOW * vabs:
             # v = v0 + (e - d) v1 with the lagged coefficients can overshoot through zero where
             # the implicit profile comes to rest (a decelerating floor-bound layer detraining:
             # fragile bed, H = 1 m, 25 -> 6 deg, ended with the whole layer at -7 mm/s, and h
             # 0.29 m where moving_grid arrests): the lag does not define such a step, and it is
             # taken fully implicitly, as a step with k < 0 is
             self._violation(state, t_new, (
-                f"the lagged profile reverses the flow (u_min = {float(v.min()):.3g} m/s, "
-                f"|u|_max = {float(np.abs(v).max()):.3g} m/s); this step is taken fully "
+                f"the lagged profile reverses the flow (u_min = {vmin:.3g} m/s, "
+                f"|u|_max = {vabs:.3g} m/s); this step is taken fully "
                 f"implicitly (moving_grid's step, solved by {self.start_solver!r})"),
                 "a smaller step dt")
             return Request(nl, solver=self.start_solver,
                            reason="the lagged profile reverses the flow")
-        mode = "rest" if h == 0.0 else _classify(nl, v, h, tol)
+        mode = "rest" if h == 0.0 else _classify(nl, None, h, tol)
         e = max(h - problem.h_n, 0.0) / problem.dt
         d = max(problem.h_n - h, 0.0) / problem.dt
         gb = problem.g0 + (h - problem.h_n) / problem.dt * problem.g1 if h > 0 else 0.0
@@ -530,6 +511,11 @@ class MovingGridLinear(MovingGrid):
                              violations=record.violations + 1)
         elif self._checks(record) and h > 0.0 and h != problem.h_n:
             record = self._check_lag(problem, h, record, state, t_new)
+        if made is not None:
+            # moving_grid's _make_state of the same numbers (its numpy reference below)
+            return State(t=t_new, h=h, y=y, u=u, e=e, d=d, mode=mode,
+                         surface_velocity=float(u[0]), discharge=q, basal_shear_rate=float(gb),
+                         max_shear_rate=max(smax, gb), data=record)
         new = self._make_state(t_new, h, v, e, d, mode, gb)
         # the State was made here and nothing else holds it: its data is set in place, as
         # replace() would set it in a copy (2 of the 10 floors this read cost)

@@ -7,6 +7,7 @@ References are independent computations: the generic QP checks and KKT residuals
 moving_grid/enumeration (the exact step) for the runs.
 """
 
+import math
 import os
 
 import numpy as np
@@ -228,3 +229,72 @@ def test_the_compiled_condensation_equals_the_numpy_reference():
             p.step.kernels = kernels
         np.testing.assert_allclose(p.q, ref.q, rtol=1e-10, atol=1e-13)
         np.testing.assert_allclose(p.P, ref.P, rtol=1e-10, atol=1e-13)
+
+
+def _compiled_lagged():
+    from lcp_basal_formulations import _lagged_kernel
+    if _lagged_kernel.KERNEL.get("auto")[1] != "numba":
+        pytest.skip("numba is not installed: only the numpy reference runs")
+    return _lagged_kernel
+
+
+def test_the_compiled_kkt_residuals_equal_their_python_body_bit_for_bit():
+    """_lagged_kernel.kkt compiled against the same body run by Python (the residuals the core
+    judges the lagged step by): equal to the last bit at random points, with and without the
+    floor row, and inf where F overflows."""
+    lk = _compiled_lagged()
+    ns = lk.KERNEL.get("auto")[0]
+    rng = np.random.default_rng(1515)
+    for _ in range(400):
+        p, qe, qd = rng.uniform(0, 1), *rng.normal(scale=10.0 ** rng.uniform(-9, 1), size=2)
+        lo = -10.0 ** rng.uniform(-2, 3)
+        up = math.inf if rng.uniform() < 0.5 else 10.0 ** rng.uniform(-2, 3)
+        x = rng.normal(scale=10.0 ** rng.uniform(-3, 2), size=2)
+        y = rng.normal(scale=10.0 ** rng.uniform(-3, 2), size=3)
+        args = (p, qe, qd, lo, up, up != math.inf, *x, *y)
+        assert ns.kkt(*args) == lk._kkt(*args)
+    huge = (1.0, 0.0, 0.0, -1.0, math.inf, False, 1e308, -1e308, 0.0, 0.0, 0.0)
+    assert ns.kkt(*huge) == lk._kkt(*huge) == (math.inf,) * 4 + (False,)
+
+
+def test_the_compiled_read_makes_the_numpy_state():
+    """moving_grid_linear's read on the compiled route (_lagged_kernel.profile) against its
+    numpy reference (v0 + sigma v1 and moving_grid's _make_state), on the steps of real runs
+    (walls, floor, brittle and fragile beds): the profile and depths to the bit, the shear
+    rates too, the discharge to round-off (summed in order, not pairwise)."""
+    _compiled_lagged()
+    scene_names = SCENES
+    seen = 0
+    for name in scene_names:
+        scene = lcp_basal.builtin_scene(name)
+        form = MovingGridLinear(cells=48)
+        osqp = registry.solver("osqp")
+        session = osqp.prepare()
+        enum = registry.solver("enumeration")
+        state, t = form.initial_state(scene), 0.0
+        for _ in range(12):
+            t += 0.01
+            posed = form.pose(scene, state, t, 0.01)
+            if posed is None:
+                break
+            problem = getattr(posed, "problem", posed)
+            if not isinstance(problem, MovingGridLinearStep):
+                state = form.read(scene, state, problem, enum.solve(problem), t)
+                continue
+            sol = osqp.solve(problem, None, session)
+            fast = form.read(scene, state, problem, sol, t)
+            kernels, problem.step.kernels = problem.step.kernels, None
+            try:
+                slow = form.read(scene, state, problem, sol, t)
+            finally:
+                problem.step.kernels = kernels
+            if fast.h > 0.0:
+                seen += 1
+            for f in ("t", "h", "e", "d", "mode", "surface_velocity", "basal_shear_rate",
+                      "max_shear_rate", "data"):
+                assert getattr(fast, f) == getattr(slow, f), f
+            np.testing.assert_array_equal(fast.u, slow.u)
+            np.testing.assert_array_equal(fast.y, slow.y)
+            assert fast.discharge == pytest.approx(slow.discharge, rel=1e-14, abs=1e-300)
+            state = fast
+    assert seen > 20
