@@ -392,23 +392,27 @@ class MovingGridStep(_Equations, ParametricMCP, ThicknessStep):
         raise AttributeError(name)
 
     def _build_mcp(self):
+        """The MCP data a general solver reads: the bounds, the parameter vector ``p`` (the
+        order of :class:`_SymbolicStep`) and the traceable ``F(z, p)``. They are valid by
+        construction (finite numbers of the step, ``lb <= ub``), so they are set without
+        :class:`~lcp_basal.problems.ParametricMCP`'s checks, which cost about ten gtsv floors
+        a step at N = 200, more than the compiled one-call Newton iteration they feed."""
         N, H = self.N, self.H
-        lb = np.full(N + self._n_pairs, -np.inf)
-        ub = np.full(N + self._n_pairs, np.inf)
+        n = N + self._n_pairs
+        lb = np.full(n, -np.inf)
+        ub = np.full(n, np.inf)
         if self.free_rate:
             lb[N] = -self._thin_max
         else:
             lb[N:] = 0.0
             ub[N + 1] = self._thin_max
-        p = np.concatenate((self.v_n, [self.h_n, self.dt, self.tan_theta, self.g_perp,
-                                       self.tan_phi_c, self.tan_phi_e, self.chi, self.D,
-                                       self.wall, 0.0 if H is None else H, self.ell,
-                                       self.h_arrest, self.U]))
-        x0, h_guess = self._x0, self.h_guess
-        ParametricMCP.__init__(self, _symbolic_residual(self.structure), lb, ub, p,
-                               structure=self.structure)
-        self.F = self._F
-        self._x0, self.h_guess = x0, h_guess
+        p = np.empty(N + 13)
+        p[:N] = self.v_n
+        p[N:] = (self.h_n, self.dt, self.tan_theta, self.g_perp, self.tan_phi_c,
+                 self.tan_phi_e, self.chi, self.D, self.wall, 0.0 if H is None else H,
+                 self.ell, self.h_arrest, self.U)
+        self._set_data(_symbolic_residual(self.structure), lb, ub, p, self.structure,
+                       F_z=self._F)
 
     @property
     def n(self) -> int:
@@ -486,10 +490,15 @@ class MovingGridStep(_Equations, ParametricMCP, ThicknessStep):
     @property
     def x0(self):
         """Starting point for iterative solvers: the momentum solution at ``h_guess`` (built on
-        first use, so that exact solvers, which never ask, pay nothing)."""
+        first use, so that exact solvers, which never ask, pay nothing); on the compiled route
+        by the compiled forward sweep and back-substitution (:meth:`packed`, the same vector
+        to round-off: 1 floor at N = 200 where the numpy ``gtsv`` and packing take 5)."""
         if self._x0 is None and self.h_guess is not None:
             h = min(max(self.h_guess, self.h_arrest), math.inf if self.H is None else self.H)
-            self._x0 = self.pack(self.solve_momentum(h), h)
+            if self.kernels is not None:
+                self._x0 = self.packed(h, swept=False)
+            else:
+                self._x0 = self.pack(self.solve_momentum(h), h)
         return self._x0
 
     @x0.setter

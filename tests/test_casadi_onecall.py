@@ -141,3 +141,27 @@ def test_identical_one_call_runs_are_bit_identical():
     b = lcp_basal.simulate("trento-brittle-start", "moving_grid", "casadi_newton", **kw)
     np.testing.assert_array_equal(a.h, b.h)
     np.testing.assert_array_equal(a.surface_velocity, b.surface_velocity)
+
+
+@pytest.mark.parametrize("compile", ["no", "yes"])
+def test_the_zero_copy_call_equals_a_plain_casadi_call(compile):
+    """The call on bound buffers (ctypes on the compiled library, CasADi's buffers on the
+    virtual machine) returns what a plain ``casadi.Function`` call returns, to the bit, and
+    its answers are copies (a later call does not overwrite an earlier answer)."""
+    from dataclasses import replace
+    if compile == "yes" and onecall.compiler() is None:
+        pytest.skip("no C compiler: the one call runs in CasADi's virtual machine")
+    form, states = _states("columbia-decelerating", steps=3)
+    scene, state, t = states[-1]
+    posed = form.pose(scene, state, t + 0.01, 0.01)
+    built = onecall.build(posed, iterations=3, steps=2, compile=compile)
+    assert built.direct is not None and built.compiled == (compile == "yes")
+    plain = replace(built, direct=None)
+    za, pa = built(posed.x0, posed.p, posed.lb, posed.ub)
+    zb, pb = plain(posed.x0, posed.p, posed.lb, posed.ub)
+    np.testing.assert_array_equal(za, zb)
+    assert pa == pb and pa < 1e-20
+    kept = za.copy()
+    zc, _ = built(np.zeros(posed.n), posed.p, posed.lb, posed.ub)
+    np.testing.assert_array_equal(za, kept)
+    assert not np.array_equal(zc, za)

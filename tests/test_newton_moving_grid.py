@@ -221,3 +221,51 @@ def test_numpy_and_casadi_evaluate_the_same_equations(structure):
         h = step.h_arrest * 10.0 ** rng.uniform(0, 4)
         assert step.gamma_max(h) == pytest.approx(float(physics.gamma_max(
             h, step.g_perp, step.tan_phi_e, step.tan_phi_c, step.chi, step.D)), rel=1e-15)
+
+
+# --------------------------------------------------------------------------------------------
+# the MCP view posed without ParametricMCP's checks, and the starting point on the compiled
+# route (issue 15)
+
+
+@pytest.mark.parametrize("structure", STRUCTURES,
+                         ids=["{}{}{}{}".format("fragile" if s["fragile"] else "brittle",
+                                                "-floor" if s["floor"] else "",
+                                                "-rest" if s["from_rest"] else "",
+                                                "-walls" if s["walls"] else "")
+                              for s in STRUCTURES])
+def test_mcp_data_pass_the_checks_and_the_compiled_start_equals_the_numpy_one(structure):
+    """The MCP data a step sets without checks are those the checked constructor accepts and
+    keeps (bounds, parameters, sizes); the compiled route's starting point (forward sweep and
+    back-substitution) equals the numpy one (gtsv and pack) to round-off of the velocities, at
+    guesses below, near and (with a floor) at the floor."""
+    from lcp_basal.problems import ParametricMCP
+    pytest.importorskip("numba", reason="numba is not installed: only the numpy route exists")
+    from lcp_basal_formulations import _moving_grid_kernel
+    from test_moving_grid_kernel import random_step as kernel_random_step
+    numba_kernels = _moving_grid_kernel.get("numba")
+    rng = np.random.default_rng(abs(hash(tuple(structure.values()))) % 2 ** 32 + 7)
+    for _ in range(4):
+        fast, ref = kernel_random_step(rng, kernels=numba_kernels, N=int(rng.integers(8, 300)),
+                                       **structure)
+        checked = ParametricMCP(_symbolic_residual(ref.structure), ref.lb, ref.ub, ref.p,
+                                structure=ref.structure)
+        for a, b in ((checked.lb, ref.lb), (checked.ub, ref.ub), (checked.p, ref.p),
+                     (fast.lb, ref.lb), (fast.ub, ref.ub), (fast.p, ref.p)):
+            np.testing.assert_array_equal(a, b)
+        assert ref.p.size == ref.N + 13 and ref.lb.size == ref.n == checked.n
+        assert ref.F_p is _symbolic_residual(ref.structure) and ref.jac is None
+        z = np.full(ref.n, 0.1)
+        np.testing.assert_array_equal(ref.F(z), ref._F(z))   # F(z) is the numpy map
+        base = max(ref.h_n, ref.h_scale)
+        guesses = list(base * 10.0 ** rng.uniform(-0.5, 0.5, 2))
+        if ref.H is not None:
+            guesses.append(2.0 * ref.H)   # clipped to the floor: the floor multiplier is set
+        for h in guesses:
+            fast._x0 = ref._x0 = None
+            fast.h_guess = ref.h_guess = h
+            zf, zr = fast.x0, ref.x0
+            assert zf.shape == zr.shape == (ref.n,)
+            vmax = max(np.abs(zr[:ref.N]).max(), 1e-300)
+            assert np.all(np.abs(zf[:ref.N] - zr[:ref.N]) <= 1e-11 * vmax)
+            np.testing.assert_allclose(zf[ref.N:], zr[ref.N:], rtol=1e-9, atol=1e-12 * vmax)

@@ -270,6 +270,22 @@ class ParametricMCP(MCP):
                          jac=None if jac is None else (lambda z: jac(z, self.p)), x0=x0,
                          scale=scale)
 
+    def _set_data(self, F, lb, ub, p, structure, F_z=None) -> None:
+        """Set the data of a problem whose data are valid by construction, without the checks
+        of the constructor: a subclass that poses a time step from its own numbers (the moving
+        grid's step posed once per time step) calls this instead of ``__init__``, whose checks
+        of ``lb``, ``ub`` and ``p`` cost more than posing the step.
+
+        The caller guarantees what ``__init__`` would check: ``lb``, ``ub`` float64 vectors of
+        one length with ``lb <= ub`` and no NaN, ``p`` a float64 vector without NaN, ``F``
+        callable. ``F_z`` is the map of ``z`` alone (default ``F(z, p)`` with this ``p``); no
+        ``jac``, ``x0`` or ``scale`` is set (``x0``: the subclass's own).
+        """
+        self.F_p, self.jac_p, self.jac, self.scale = F, None, None, None
+        self.p, self.lb, self.ub = p, lb, ub
+        self.structure = structure
+        self.F = (lambda z: F(z, self.p)) if F_z is None else F_z
+
 
 def _short(z, k: int = 4) -> str:
     """A short rendering of a vector for messages."""

@@ -124,6 +124,34 @@ class _Direct:
         return self.z.copy(), float(self.psi[0])
 
 
+class _Buffered:
+    """A ``casadi.Function`` (the virtual machine's, or :func:`casadi.external`'s) evaluated on
+    numpy buffers it owns through CasADi's :meth:`casadi.Function.buffer`: the arguments and
+    results are bound once as memory views, so a call converts nothing (a plain call converts
+    its four vector inputs and two outputs to and from DM, 100-130 us at N = 200). Like
+    :class:`_Direct`, it lives in one run's session."""
+
+    def __init__(self, function, n: int, npar: int):
+        self.z0, self.p = np.zeros(n), np.zeros(npar)
+        self.lb, self.ub, self.stop = np.zeros(n), np.zeros(n), np.zeros(1)
+        self.z, self.psi = np.zeros(n), np.zeros(1)
+        buf, self._eval = function.buffer()
+        for i, a in enumerate((self.z0, self.p, self.lb, self.ub, self.stop)):
+            buf.set_arg(i, memoryview(a))
+        for i, a in enumerate((self.z, self.psi)):
+            buf.set_res(i, memoryview(a))
+        self._buf = buf  # the views are bound to it: keep it alive with the arrays
+
+    def __call__(self, z0, p, lb, ub, psi_stop):
+        self.z0[:] = z0
+        self.p[:] = p
+        np.maximum(lb, -_BIG, out=self.lb)
+        np.minimum(ub, _BIG, out=self.ub)
+        self.stop[0] = psi_stop
+        self._eval()
+        return self.z.copy(), float(self.psi[0])
+
+
 @dataclass
 class OneCall:
     """A built one-call Newton Function and what building it cost.
@@ -142,6 +170,10 @@ class OneCall:
         ``K`` and ``L`` (see the module docstring).
     library : str or None
         The compiled library's path.
+    direct : callable or None
+        The zero-copy route of a call: :class:`_Direct` (ctypes on the compiled library) or
+        :class:`_Buffered` (CasADi's buffers on the virtual machine's Function); None: a plain
+        ``casadi.Function`` call.
     """
 
     function: object
@@ -156,8 +188,7 @@ class OneCall:
 
     def __call__(self, z0, p, lb, ub, psi_stop=0.0):
         """``(z, psi)`` from ``z0``, stopping once ``psi <= psi_stop`` (or no longer
-        decreasing): through ctypes on the compiled library when there is one (zero-copy
-        buffers), else a CasADi call."""
+        decreasing): on zero-copy buffers (``direct``) when there are, else a CasADi call."""
         if self.direct is not None:
             return self.direct(z0, p, lb, ub, psi_stop)
         out = self.function(z0, p, np.maximum(lb, -_BIG), np.minimum(ub, _BIG), psi_stop)
@@ -315,7 +346,8 @@ def build(problem, iterations: int = 6, steps: int = 3, sigma: float = 1e-4,
     newton = _function(problem, iterations, steps, sigma)
     gen = time.perf_counter() - t0
     if cc is None:
-        return OneCall(newton, False, gen, 0.0, False, iterations, steps)
+        return OneCall(newton, False, gen, 0.0, False, iterations, steps,
+                       direct=_buffered(newton, n, npar))
     import casadi as ca
     t1 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -338,10 +370,19 @@ def _load(so: Path, n, npar, gen, comp, cached, iterations, steps) -> OneCall:
     fun = ca.external("lcp_basal_newton", str(so))
     try:
         direct = _Direct(str(so), n, npar)
-    except (OSError, AttributeError):  # no ctypes route on this platform: the CasADi call
-        direct = None
+    except (OSError, AttributeError):  # no ctypes route on this platform: CasADi's buffers
+        direct = _buffered(fun, n, npar)
     return OneCall(fun, True, gen, comp, cached, iterations, steps, library=str(so),
                    direct=direct)
+
+
+def _buffered(function, n: int, npar: int):
+    """:class:`_Buffered` on ``function``, or None where this CasADi has no
+    :meth:`casadi.Function.buffer` (then :class:`OneCall` calls the Function)."""
+    try:
+        return _Buffered(function, n, npar)
+    except (AttributeError, TypeError, RuntimeError):
+        return None
 
 
 def _function(problem, iterations, steps, sigma):
