@@ -298,3 +298,53 @@ def test_the_compiled_read_makes_the_numpy_state():
             assert fast.discharge == pytest.approx(slow.discharge, rel=1e-14, abs=1e-300)
             state = fast
     assert seen > 20
+
+
+def test_the_probe_finds_where_osqp_prints_and_a_python_level_silencer_hides_it(capfd):
+    """_prints_at_fd_level: the installed osqp prints through sys.stdout only (its wheels'
+    PySys_WriteStdout), so a session's silencer swaps sys.stdout and leaves fd 1 alone; a
+    verbose OSQP solve under that silencer still reaches neither fd 1 nor sys.stdout."""
+    import scipy.sparse as sp
+    from lcp_basal.solvers.osqp_ import _osqp, _prints_at_fd_level, _quiet
+    fd_level = _prints_at_fd_level()
+    capfd.readouterr()
+    session = registry.solver("osqp").prepare()
+    q = _quiet(session)
+    assert q.fd_level == fd_level
+    if fd_level:
+        pytest.skip("this osqp build may print below Python: the fd-level silencer stays")
+    solver = _osqp().OSQP()
+    one = sp.csc_matrix(np.ones((1, 1)))
+    with q:
+        solver.setup(one, np.ones(1), one, np.zeros(1), np.ones(1), verbose=True)
+        solver.solve(raise_error=False)
+        print("hidden from sys.stdout")
+    print("visible")
+    out = capfd.readouterr().out
+    assert "OSQP" not in out and "hidden" not in out and "visible" in out
+    # unsilenced, the same verbose setup and solve do print (so the assertion above could fail)
+    other = _osqp().OSQP()
+    other.setup(one, np.ones(1), one, np.zeros(1), np.ones(1), verbose=True)
+    other.solve(raise_error=False)
+    assert "OSQP" in capfd.readouterr().out
+
+
+def test_the_lean_update_sends_only_what_changed():
+    """The workspace keeps the bytes of the data last sent: the same problem twice is a
+    vectors-only update, a changed P value a matrix update, and the answers equal a fresh
+    workspace's (no stale bound or matrix value is kept)."""
+    steps = _steps("columbia-decelerating", n=20)
+    osqp = registry.solver("osqp")
+    session = osqp.prepare()
+    hows = []
+    for p in steps:
+        sol = osqp.solve(p, None, session)
+        hows.append(sol.info["workspace"])
+        fresh = osqp.solve(p, None, osqp.prepare())
+        # e - d (what the step is; on a fragile bed gamma_max = 0 and e, d are not unique)
+        assert sol.status.ok and fresh.status.ok
+        assert sol.z[0] - sol.z[1] == pytest.approx(fresh.z[0] - fresh.z[1], rel=1e-7,
+                                                    abs=1e-9)
+    again = osqp.solve(steps[-1], None, session)
+    assert again.info["workspace"] == "update vectors"
+    assert hows[0] == "setup" and set(hows[1:]) <= {"update vectors", "update matrices"}

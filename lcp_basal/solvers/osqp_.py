@@ -16,11 +16,14 @@ solve discards the session's workspaces (the core does), so a problem that left 
 state cannot spoil later ones.
 
 OSQP 1.x prints a few messages even with ``verbose=False`` ("Polishing not needed ..." through
-Python's ``sys.stdout``, errors from C); they are silenced while OSQP runs, ``sys.stdout`` and
-file descriptor 1 both. The silencer is made once per session (:class:`_Quiet`: ``/dev/null``
-opened and the C library's ``fflush`` looked up once), so each solve pays a swap and two
-``dup2`` calls (about 1.5 us) instead of opening ``/dev/null`` and loading the C library again
-(17 us).
+Python's ``sys.stdout``, errors from C); they are silenced while OSQP runs. The silencer is
+made once per session (:class:`_Quiet`: ``/dev/null`` opened and the C library's ``fflush``
+looked up once), so each solve pays a swap instead of opening ``/dev/null`` and loading the C
+library again (17 us). Whether file descriptor 1 must be redirected too is found once per
+session by a probe (:func:`_prints_at_fd_level`): the osqp wheels print everything through
+``PySys_WriteStdout``, and then a solve only swaps ``sys.stdout`` (0.1 us); a build that may
+print with C's stdio gets the fd-level redirection as well (a ``dup``, two ``dup2``, a
+``close`` and an ``fflush``: 1.3 gtsv floors of a step in a run at N = 200).
 
 The lean route
 --------------
@@ -32,9 +35,9 @@ A QP that declares a fixed sparsity pattern skips every per-call conversion: it 
 * ``osqp_Px``, ``osqp_Ax``: their data in that order (numpy vectors);
 
 besides the QP's ``q, l, u``. The session keeps one OSQP workspace per pattern; a solve updates
-the vectors (``update_data_vec``: no refactorisation) and, when ``P`` or ``A`` changed, the
-matrix values (``update_data_mat``), then solves, with no scipy.sparse object, hash or
-conversion per call. It calls the workspace's extension object (``OSQP._solver``, the pybind11
+the vectors (``update_data_vec``: no refactorisation; a bound vector only when its bytes
+changed) and, when the bytes of ``P`` or ``A`` changed, the matrix values
+(``update_data_mat``), then solves, with no scipy.sparse object, hash or conversion per call. It calls the workspace's extension object (``OSQP._solver``, the pybind11
 ``OSQPSolver`` of osqp >= 1.0, whose ``update_data_vec``, ``update_data_mat``, ``solve``,
 ``solution`` and ``info`` the public ``update``/``solve`` wrap): the wrapper's ``solve`` builds a
 namespace of the whole info struct per call and its ``update`` clips and caches copies for
@@ -60,6 +63,7 @@ import numpy as np
 
 from ..errors import SettingError, SolverUnavailable
 from ..problems import LCP, MLCP, QP, LinearMCP, qp_view
+from ..solution import new_solution
 from .base import Solution, Solver, Status
 
 __all__ = ["OSQP", "quiet_stdout"]
@@ -102,16 +106,27 @@ def quiet_stdout():
 class _Quiet:
     """The per-session silencer of OSQP's prints. OSQP's extension prints through Python's
     ``sys.stdout`` (``PySys_WriteStdout``: "Polishing not needed - no active set detected at
-    optimal point" on every step of a steady flow) and its C code through the C library's
-    stdio; both are sent to ``/dev/null`` while a solve runs: ``sys.stdout`` is swapped for a
-    ``/dev/null`` text stream and file descriptor 1 is pointed at ``/dev/null`` (C's stdio
-    flushed before it is restored). ``/dev/null`` is opened and the C library's ``fflush``
-    found once per session; the descriptor saved is taken per solve, so a redirection of stdout
-    between solves (e.g. by pytest) is respected. Process-wide while active, as any
-    redirection. The streams are closed when the session goes."""
+    optimal point" on every step of a steady flow) and, in a build whose C code prints with
+    the C library's stdio, through file descriptor 1; both are sent to ``/dev/null`` while a
+    solve runs: ``sys.stdout`` is swapped for a ``/dev/null`` text stream and, with
+    ``fd_level``, file descriptor 1 is pointed at ``/dev/null`` (C's stdio flushed before it is
+    restored). ``/dev/null`` is opened and the C library's ``fflush`` found once per session;
+    the descriptor saved is taken per solve, so a redirection of stdout between solves (e.g.
+    by pytest) is respected. Process-wide while active, as any redirection. The streams are
+    closed when the session goes.
 
-    def __init__(self):
+    Parameters
+    ----------
+    fd_level : bool
+        Redirect file descriptor 1 too (two ``dup2`` calls, a ``dup``, a ``close`` and an
+        ``fflush`` per solve: 1.3 gtsv floors of a step at N = 200 in a run). A session drops
+        it when :func:`_prints_at_fd_level` finds that OSQP prints through ``sys.stdout``
+        only, as the osqp wheels do.
+    """
+
+    def __init__(self, fd_level: bool = True):
         import weakref
+        self.fd_level = bool(fd_level)
         self._null = open(os.devnull, "w", encoding="utf-8")
         self._devnull = self._null.fileno()
         weakref.finalize(self, self._null.close)
@@ -124,12 +139,14 @@ class _Quiet:
 
     def __enter__(self):
         stdout = self._stdout = sys.stdout
+        sys.stdout = self._null
+        if not self.fd_level:
+            return self
         if stdout is not None:
-            try:
+            try:  # what Python wrote before goes out before fd 1 is pointed away
                 stdout.flush()
             except Exception:  # pragma: no cover - exotic stdout objects
                 pass
-        sys.stdout = self._null
         try:
             self._saved = os.dup(1)
         except OSError:  # pragma: no cover - no fd 1 (embedded interpreters)
@@ -151,11 +168,52 @@ class _Quiet:
         return False
 
 
+def _prints_at_fd_level() -> bool:
+    """Whether the installed OSQP may print below Python (so that a silencer must redirect
+    file descriptor 1): False only when a verbose solve of a one-variable QP, run with
+    ``sys.stdout`` captured and file descriptor 1 sent to a temporary file, printed its
+    banner to the former and nothing to the latter -- a build whose every print goes through
+    ``PySys_WriteStdout`` (osqp-python's ``printing.h``, errors included: ``c_eprint`` is
+    made of ``c_print`` calls). Anything else (no banner seen, bytes on fd 1, an error)
+    keeps the fd-level redirection. Run once per session, about a millisecond."""
+    import io
+    import tempfile
+    try:
+        import scipy.sparse as sp
+        osqp = _osqp()
+        try:
+            sys.stdout.flush()
+        except Exception:  # pragma: no cover - exotic stdout objects
+            pass
+        buf = io.StringIO()
+        with tempfile.TemporaryFile() as tmp:
+            saved = os.dup(1)
+            old = sys.stdout
+            os.dup2(tmp.fileno(), 1)
+            sys.stdout = buf
+            try:
+                solver = osqp.OSQP()
+                one = sp.csc_matrix(np.ones((1, 1)))
+                solver.setup(one, np.ones(1), one, np.zeros(1), np.ones(1), verbose=True)
+                solver.solve(raise_error=False)
+            finally:
+                with contextlib.suppress(Exception):
+                    ctypes.CDLL(None).fflush(None)
+                sys.stdout = old
+                os.dup2(saved, 1)
+                os.close(saved)
+            tmp.seek(0)
+            below = tmp.read()
+        return bool(below) or "OSQP" not in buf.getvalue()
+    except Exception:  # noqa: BLE001 - cannot tell: redirect both, as before
+        return True
+
+
 def _quiet(session) -> _Quiet:
     """The session's :class:`_Quiet` (made on first use)."""
     q = session.store.get("osqp_quiet")
     if q is None:
-        q = session.store["osqp_quiet"] = _Quiet()
+        q = session.store["osqp_quiet"] = _Quiet(fd_level=_prints_at_fd_level())
     return q
 
 
@@ -411,12 +469,12 @@ class OSQP(Solver):
             message = f"OSQP solved ({how}, lean route)"
         else:
             x = np.where(np.isfinite(x), x, np.nan)
-        return Solution(z=x, status=status, message=message, iterations=int(info.iter),
-                        setup_time=t1 - t0, solve_time=t2 - t1,
-                        info={"y": y, "backend_status": backend, "workspace": how,
-                              "polish_status": int(info.status_polish),
-                              "osqp_setup_time": float(info.setup_time),
-                              "osqp_solve_time": float(info.solve_time)})
+        # (new_solution: the Solution without the frozen dataclass's per-field __init__)
+        return new_solution(x, status, message, int(info.iter), t1 - t0, t2 - t1, None,
+                            {"y": y, "backend_status": backend, "workspace": how,
+                             "polish_status": int(info.status_polish),
+                             "osqp_setup_time": float(info.setup_time),
+                             "osqp_solve_time": float(info.solve_time)}, None)
 
     def _lean_setup(self, qp) -> dict:
         osqp = _osqp()
@@ -427,35 +485,38 @@ class OSQP(Solver):
         if not all(hasattr(ext, a) for a in ("update_data_vec", "update_data_mat", "solve",
                                               "solution", "info")):
             ext = None  # pragma: no cover - another osqp layout: the public API
-        return {"solver": solver, "ext": ext, "Px": np.array(qp.osqp_Px, dtype=float),
-                "Ax": np.array(qp.osqp_Ax, dtype=float), "Ax_src": qp.osqp_Ax,
+        # the bytes of the data last sent (what _lean_update compares)
+        return {"solver": solver, "ext": ext, "Pb": qp.osqp_Px.tobytes(),
+                "Ab": qp.osqp_Ax.tobytes(), "lb": qp.l.tobytes(), "ub": qp.u.tobytes(),
                 "inf": float(solver.constant("OSQP_INFTY"))}
 
     @staticmethod
     def _lean_update(ws, qp) -> str:
-        """Update the workspace ``ws`` to ``qp``'s data; returns what was updated."""
+        """Update the workspace ``ws`` to ``qp``'s data; returns what was updated.
+
+        What changed is found by comparing the data's bytes with the last ones sent (equal
+        bytes, equal numbers; a -0.0 for a 0.0 only costs an update): a bound vector that did
+        not change is not sent (``None``: OSQP keeps its own, already scaled), nor are matrix
+        values. In a run, the array comparisons and the clipping of both bounds cost 1.6
+        gtsv floors a step at N = 200, the bytes 0.3."""
         ext, big = ws["ext"], ws["inf"]
-        Px, Ax = qp.osqp_Px, qp.osqp_Ax
-        newP = not (Px.shape == ws["Px"].shape and (Px == ws["Px"]).all())
-        # a read-only array seen before holds the same values (moving_grid_linear's constant A)
-        newA = not (Ax is ws["Ax_src"] and not Ax.flags.writeable) \
-            and not (Ax.shape == ws["Ax"].shape and (Ax == ws["Ax"]).all())
-        ws["Ax_src"] = Ax
+        Pb, Ab = qp.osqp_Px.tobytes(), qp.osqp_Ax.tobytes()
+        newP, newA = Pb != ws["Pb"], Ab != ws["Ab"]
+        lb, ub = qp.l.tobytes(), qp.u.tobytes()
+        newl, newu = lb != ws["lb"], ub != ws["ub"]
         if ext is None:  # pragma: no cover - the public API
             upd = {"q": qp.q, "l": qp.l, "u": qp.u}
             if newP:
-                upd["Px"] = Px
+                upd["Px"] = qp.osqp_Px
             if newA:
-                upd["Ax"] = Ax
+                upd["Ax"] = qp.osqp_Ax
             ws["solver"].update(**upd)
         else:
             # as OSQP.update: infinite bounds clipped to OSQP_INFTY
-            ext.update_data_vec(q=qp.q, l=np.maximum(qp.l, -big), u=np.minimum(qp.u, big))
+            ext.update_data_vec(q=qp.q, l=np.maximum(qp.l, -big) if newl else None,
+                                u=np.minimum(qp.u, big) if newu else None)
             if newP or newA:
-                ext.update_data_mat(P_x=Px if newP else None, P_i=None,
-                                    A_x=Ax if newA else None, A_i=None)
-        if newP:
-            ws["Px"] = np.array(Px, dtype=float)
-        if newA:
-            ws["Ax"] = np.array(Ax, dtype=float)
+                ext.update_data_mat(P_x=qp.osqp_Px if newP else None, P_i=None,
+                                    A_x=qp.osqp_Ax if newA else None, A_i=None)
+        ws["Pb"], ws["Ab"], ws["lb"], ws["ub"] = Pb, Ab, lb, ub
         return "update matrices" if newP or newA else "update vectors"
