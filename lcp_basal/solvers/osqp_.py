@@ -37,7 +37,8 @@ A QP that declares a fixed sparsity pattern skips every per-call conversion: it 
 besides the QP's ``q, l, u``. The session keeps one OSQP workspace per pattern; a solve updates
 the vectors (``update_data_vec``: no refactorisation; a bound vector only when its bytes
 changed) and, when the bytes of ``P`` or ``A`` changed, the matrix values
-(``update_data_mat``), then solves, with no scipy.sparse object, hash or conversion per call. It calls the workspace's extension object (``OSQP._solver``, the pybind11
+(``update_data_mat``), then solves, with no scipy.sparse object, hash or conversion per call.
+It calls the workspace's extension object (``OSQP._solver``, the pybind11
 ``OSQPSolver`` of osqp >= 1.0, whose ``update_data_vec``, ``update_data_mat``, ``solve``,
 ``solution`` and ``info`` the public ``update``/``solve`` wrap): the wrapper's ``solve`` builds a
 namespace of the whole info struct per call and its ``update`` clips and caches copies for
