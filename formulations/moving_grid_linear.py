@@ -186,6 +186,15 @@ _A.flags.writeable = False
 #: The same in OSQP's CSC order (columns e, d: rows 0, 2 and 1, 2)
 _A_CSC_DATA = np.array([1.0, 1.0, 1.0, -1.0])
 _A_CSC_DATA.flags.writeable = False
+#: ``u`` of the lagged QP without a floor (read-only, shared by every step)
+_U_NO_FLOOR = np.array([math.inf, math.inf, math.inf])
+_U_NO_FLOOR.flags.writeable = False
+
+
+def _gamma_max(nl, h: float) -> float:
+    """``gamma_max(h)`` [1/s] of the step ``nl``, (3.4): ``_Equations.gamma_max`` in Python
+    floats (the same operations; numpy's ``fmax`` and ``sqrt`` on scalars cost 1 us)."""
+    return (nl.tan_phi_e - nl.tan_phi_c) / (nl.chi * nl.D) * math.sqrt(nl.g_perp * max(h, 0.0))
 
 
 class MovingGridLinearStep(QP):
@@ -242,8 +251,9 @@ class MovingGridLinearStep(QP):
         self.t_v = 1.0 / c
         w = 1.0 - 0.25 * de
         self.g0 = g0 = float(g0)
-        self.g1 = float(g01 - g0 - w * v_n[-1] / (2.0 * c * hn ** 2))
-        self.gmax = gmax = float(nl.gamma_max(hn))
+        # (Python floats: the same IEEE operations as on numpy scalars, at a third of the cost)
+        self.g1 = float(g01) - g0 - w * float(v_n[-1]) / (2.0 * c * hn ** 2)
+        self.gmax = gmax = _gamma_max(nl, hn)
         self.ell = ell = nl.ell
         self.k = k = -ell * self.g1
         self.convex = k >= 0.0
@@ -261,16 +271,24 @@ class MovingGridLinearStep(QP):
                 f"data (P = {p!r}, q = ({qe!r}, {qd!r}), bounds {lo!r}, {up!r}); check the "
                 "scene's parameters and the old profile for NaN or inf")
         self._p, self._qe, self._qd, self._lo, self._up = p, qe, qd, lo, up
-        # the QP's attributes (QP.__init__ checks data that are valid here by construction)
-        self.P = np.array([[p, -p], [-p, p]])
+        # the QP's attributes (QP.__init__ checks data that are valid here by construction);
+        # the dense P is made when read (__getattr__): the lean OSQP route reads osqp_Px
         self.q = np.array([qe, qd])
         self.A = _A
         self.l = np.array([0.0, 0.0, lo])
-        self.u = np.array([math.inf, math.inf, up])
+        self.u = _U_NO_FLOOR if nl.H is None else np.array([math.inf, math.inf, up])
         self.x0 = self.y0 = None
         self._kkt = self._layout = None
         self.osqp_Px = np.array([p, -p, p])
         self.osqp_Ax = _A_CSC_DATA
+
+    def __getattr__(self, name):
+        # only for attributes not set in __init__: the dense P, built on first read
+        if name == "P" and "_p" in self.__dict__:
+            p = self._p
+            self.P = P = np.array([[p, -p], [-p, p]])
+            return P
+        raise AttributeError(name)
 
     @staticmethod
     def _condense(nl) -> tuple[np.ndarray, np.ndarray]:
@@ -312,8 +330,12 @@ class MovingGridLinearStep(QP):
         that is not two finite numbers, the generic evaluation."""
         if y is None or len(x) != 2 or len(y) != 3:
             return QP.residuals(self, x, y)
-        xe, xd = float(x[0]), float(x[1])
-        y0, y1, y2 = float(y[0]), float(y[1]), float(y[2])
+        if type(x) is np.ndarray and type(y) is np.ndarray and x.ndim == y.ndim == 1:
+            # (one tolist instead of five numpy-scalar conversions)
+            (xe, xd), (y0, y1, y2) = x.tolist(), y.tolist()
+        else:
+            xe, xd = float(x[0]), float(x[1])
+            y0, y1, y2 = float(y[0]), float(y[1]), float(y[2])
         if not math.isfinite(xe + xd + y0 + y1 + y2):
             return QP.residuals(self, x, y)
         # the rows written out in float arithmetic (_lagged_kernel._kkt), compiled where numba
@@ -349,7 +371,7 @@ class MovingGridLinearStep(QP):
             gamma_h = nl.basal_shear_rate(nl.solve_momentum(h), h)
         if h > self.h_n:  # entrainment: the implicit step stops where gamma_b = gamma_max
             r_n = self.gmax - self.g0
-            r_h = nl.gamma_max(h) - gamma_h
+            r_h = _gamma_max(nl, h) - gamma_h
             if self.H is not None and h >= self.H and r_h <= 0.0:
                 return h  # on the floor the implicit step may end with gamma_b > gamma_max
         else:  # detrainment: it stops where gamma_b = 0
@@ -513,9 +535,8 @@ class MovingGridLinear(MovingGrid):
             record = self._check_lag(problem, h, record, state, t_new)
         if made is not None:
             # moving_grid's _make_state of the same numbers (its numpy reference below)
-            return State(t=t_new, h=h, y=y, u=u, e=e, d=d, mode=mode,
-                         surface_velocity=float(u[0]), discharge=q, basal_shear_rate=float(gb),
-                         max_shear_rate=max(smax, gb), data=record)
+            return _new_state(t_new, h, y, u, e, d, mode, float(u[0]), q, float(gb),
+                              max(smax, gb), record)
         new = self._make_state(t_new, h, v, e, d, mode, gb)
         # the State was made here and nothing else holds it: its data is set in place, as
         # replace() would set it in a copy (2 of the 10 floors this read cost)
@@ -571,6 +592,20 @@ class MovingGridLinear(MovingGrid):
         warnings.warn(msg + fix + ". Later violations in this run are not reported "
                       "(on_invalid='raise' stops at the first one)", ValidityWarning,
                       stacklevel=3)
+
+
+def _new_state(t, h, y, u, e, d, mode, surface_velocity, discharge, basal_shear_rate,
+               max_shear_rate, data) -> State:
+    """``State(t, h, ..., data)`` with every field given, its ``__dict__`` filled at once: the
+    same object as the frozen dataclass's ``__init__`` makes (equal, same repr, picklable;
+    State has no ``__post_init__``), without its twelve ``object.__setattr__`` calls (1.5 us a
+    step), as :func:`lcp_basal.solution.new_solution` does for a Solution."""
+    state = object.__new__(State)
+    object.__setattr__(state, "__dict__", {
+        "t": t, "h": h, "y": y, "u": u, "e": e, "d": d, "mode": mode,
+        "surface_velocity": surface_velocity, "discharge": discharge,
+        "basal_shear_rate": basal_shear_rate, "max_shear_rate": max_shear_rate, "data": data})
+    return state
 
 
 def _resolved(solution, tol: float) -> float:

@@ -348,3 +348,20 @@ def test_the_lean_update_sends_only_what_changed():
     again = osqp.solve(steps[-1], None, session)
     assert again.info["workspace"] == "update vectors"
     assert hows[0] == "setup" and set(hows[1:]) <= {"update vectors", "update matrices"}
+
+
+def test_the_read_state_builder_and_gamma_max_match_the_core_ones():
+    """moving_grid_linear's _new_state is State(...) (every field, equal, same repr) and its
+    _gamma_max is moving_grid's gamma_max to the bit, at thicknesses of real steps."""
+    import dataclasses
+    from lcp_basal.formulation import State
+    from lcp_basal_formulations.moving_grid_linear import _gamma_max, _new_state
+    names = [f.name for f in dataclasses.fields(State)]
+    values = [0.5, 0.1, np.zeros(3), np.ones(3), 0.0, 1e-3, "detrain", 1.0, 0.05, 2.0, 3.0,
+              None]
+    fast, ref = _new_state(*values), State(*values)
+    assert list(vars(fast)) == names
+    assert repr(fast) == repr(ref) and dataclasses.replace(fast, h=0.2).h == 0.2
+    for p in _steps("trento-brittle-start") + _steps("parez-stop"):
+        for h in (0.0, p.h_n, 1.3 * p.h_n):
+            assert _gamma_max(p.step, h) == float(p.step.gamma_max(h))
