@@ -362,20 +362,25 @@ class MovingGridLinearStep(QP):
         condition is known there without a solve.
         """
         nl = self.step
+        entrain = h > self.h_n
         if nl.kernels is not None:
-            # the compiled forward sweep gives v_{N-1}, all gamma_b needs (moving_grid's
-            # kernels; the numpy reference below otherwise, tests/test_osqp_lean.py)
+            # the compiled forward sweep gives v_{N-1}, all gamma_b needs: moving_grid's
+            # reduced residual, gamma_b(h) - gamma_max(h) or gamma_b(h), in one call (the
+            # numpy reference below otherwise, tests/test_osqp_lean.py); r_h is its negative
+            # when entraining, exactly (a - b = -(b - a) in IEEE arithmetic)
             k, P, K, vn, S = nl.bind()
-            gamma_h = k.shear(P, K, vn, k.forward(P, K, vn, S, h), h)
+            r_h = k.reduced(P, K, vn, S, h, entrain)
+            if entrain:
+                r_h = -r_h
         else:
             gamma_h = nl.basal_shear_rate(nl.solve_momentum(h), h)
-        if h > self.h_n:  # entrainment: the implicit step stops where gamma_b = gamma_max
+            r_h = _gamma_max(nl, h) - gamma_h if entrain else gamma_h
+        if entrain:  # entrainment: the implicit step stops where gamma_b = gamma_max
             r_n = self.gmax - self.g0
-            r_h = _gamma_max(nl, h) - gamma_h
             if self.H is not None and h >= self.H and r_h <= 0.0:
                 return h  # on the floor the implicit step may end with gamma_b > gamma_max
         else:  # detrainment: it stops where gamma_b = 0
-            r_n, r_h = self.g0, gamma_h
+            r_n = self.g0
         if r_h == r_n:  # no slope to go by: the implicit condition did not move at all
             return h if r_h == 0.0 else self.h_n
         h_star = h - r_h * (h - self.h_n) / (r_h - r_n)

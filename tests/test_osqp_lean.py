@@ -365,3 +365,46 @@ def test_the_read_state_builder_and_gamma_max_match_the_core_ones():
     for p in _steps("trento-brittle-start") + _steps("parez-stop"):
         for h in (0.0, p.h_n, 1.3 * p.h_n):
             assert _gamma_max(p.step, h) == float(p.step.gamma_max(h))
+
+
+def test_the_lag_check_by_moving_grids_reduced_residual_equals_sweep_and_shear():
+    """implicit_thickness on the compiled route takes r(h) from moving_grid's reduced residual
+    (one call): the same number to the bit as the forward sweep, the basal shear rate and
+    gamma_max taken one by one."""
+    from lcp_basal_formulations.moving_grid_linear import _gamma_max
+    steps = _steps("trento-brittle-start") + _steps("columbia-decelerating")
+    compiled = [p for p in steps if p.step.kernels is not None]
+    if not compiled:
+        pytest.skip("numba is not installed: only the numpy reference runs")
+    for p in compiled:
+        k, P, K, vn, S = p.step.bind()
+        for h in (0.9 * p.h_n, 1.05 * p.h_n):
+            gamma_h = k.shear(P, K, vn, k.forward(P, K, vn, S, h), h)
+            r_h = _gamma_max(p.step, h) - gamma_h if h > p.h_n else gamma_h
+            r_n = p.gmax - p.g0 if h > p.h_n else p.g0
+            if r_h == r_n:
+                continue
+            expected = h - r_h * (h - p.h_n) / (r_h - r_n)
+            if p.H is not None and h >= p.H and h > p.h_n and r_h <= 0.0:
+                expected = h
+            expected = min(max(expected, 0.0), math.inf if p.H is None else p.H)
+            assert p.implicit_thickness(h) == expected
+
+
+def test_an_answer_of_the_lean_route_is_not_overwritten_by_the_next_solve():
+    """The lean route keeps the extension's solution arrays without copying them only where
+    they are fresh arrays (osqp 1.x): the first answer stays as it was after later solves in
+    the same workspace."""
+    steps = _steps("columbia-decelerating", n=6)
+    osqp = registry.solver("osqp")
+    session = osqp.prepare()
+    first = osqp.solve(steps[0], None, session)
+    kept_z, kept_y = first.z.copy(), first.info["y"].copy()
+    for p in steps[1:]:
+        osqp.solve(p, None, session)
+    np.testing.assert_array_equal(first.z, kept_z)
+    np.testing.assert_array_equal(first.info["y"], kept_y)
+    ws = next(v for k, v in session.store.items() if k[0] == "osqp_lean")
+    import osqp
+    if osqp.__version__.startswith("1."):  # its pybind11 solution copies x and y out
+        assert ws["fresh"] is True

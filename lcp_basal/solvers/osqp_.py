@@ -235,6 +235,25 @@ def _pattern_hash(A) -> str:
     return h.hexdigest()
 
 
+def _fresh_solution(ext) -> bool:
+    """True when the extension object's ``solution.x`` and ``.y`` are new float arrays on
+    every read (osqp 1.x's pybind11 ``OSQPSolution`` copies them out of the workspace), so
+    that the lean route can keep them without a copy of its own; False for anything else
+    (views of the workspace, which the next solve would overwrite)."""
+    if ext is None:
+        return False
+    try:
+        sol = ext.solution
+        out = []
+        for name in ("x", "y"):
+            a, b = getattr(sol, name), getattr(sol, name)
+            out.append(type(a) is np.ndarray and a.dtype == np.float64 and a.flags.owndata
+                       and a.ndim == 1 and not np.shares_memory(a, b))
+        return all(out)
+    except Exception:  # noqa: BLE001 - another layout: copy
+        return False
+
+
 def _warm(warm_start):
     """``(x, y)`` from a :class:`~lcp_basal.solvers.base.WarmStart` (or ``None``)."""
     if warm_start is None:
@@ -456,9 +475,13 @@ class OSQP(Solver):
                 else:  # pragma: no cover - an osqp without the extension object
                     res = solver.solve(raise_error=False)
                     info, sol = res.info, res
-                # copies: the extension's buffers are overwritten by the next solve
-                x = np.array(sol.x, dtype=float)
-                y = np.array(sol.y, dtype=float)
+                # copies: the extension's buffers are overwritten by the next solve (unless
+                # its solution already hands out fresh float arrays, seen at setup)
+                if ws["fresh"]:
+                    x, y = sol.x, sol.y
+                else:
+                    x = np.array(sol.x, dtype=float)
+                    y = np.array(sol.y, dtype=float)
             t2 = clock()
         except Exception as exc:  # noqa: BLE001 - as in the generic route
             return Solution(z=np.full(qp.n, np.nan), status=Status.FAILED,
@@ -487,7 +510,8 @@ class OSQP(Solver):
                                               "solution", "info")):
             ext = None  # pragma: no cover - another osqp layout: the public API
         # the bytes of the data last sent (what _lean_update compares)
-        return {"solver": solver, "ext": ext, "Pb": qp.osqp_Px.tobytes(),
+        return {"solver": solver, "ext": ext, "fresh": _fresh_solution(ext),
+                "Pb": qp.osqp_Px.tobytes(),
                 "Ab": qp.osqp_Ax.tobytes(), "lb": qp.l.tobytes(), "ub": qp.u.tobytes(),
                 "inf": float(solver.constant("OSQP_INFTY"))}
 
