@@ -83,8 +83,9 @@ def test_compiled_library_is_cached_on_disk(tmp_path):
     assert first.compiled and not first.cached and first.compile_time > 0
     assert again.cached and again.compile_time == 0.0
     assert list(onecall.cache_dir().glob("newton_*.so"))
-    za, _ = first(posed.x0, posed.p, posed.lb, posed.ub)
-    zb, _ = again(posed.x0, posed.p, posed.lb, posed.ub)
+    za, _, ia = first(posed.x0, posed.p, posed.lb, posed.ub)
+    zb, _, ib = again(posed.x0, posed.p, posed.lb, posed.ub)
+    assert 1 <= ia == ib <= 2
     np.testing.assert_array_equal(za, zb)
 
 
@@ -157,11 +158,33 @@ def test_the_zero_copy_call_equals_a_plain_casadi_call(compile):
     built = onecall.build(posed, iterations=3, steps=2, compile=compile)
     assert built.direct is not None and built.compiled == (compile == "yes")
     plain = replace(built, direct=None)
-    za, pa = built(posed.x0, posed.p, posed.lb, posed.ub)
-    zb, pb = plain(posed.x0, posed.p, posed.lb, posed.ub)
+    za, pa, ia = built(posed.x0, posed.p, posed.lb, posed.ub)
+    zb, pb, ib = plain(posed.x0, posed.p, posed.lb, posed.ub)
     np.testing.assert_array_equal(za, zb)
-    assert pa == pb and pa < 1e-20
+    assert pa == pb and pa < 1e-20 and ia == ib
     kept = za.copy()
-    zc, _ = built(np.zeros(posed.n), posed.p, posed.lb, posed.ub)
+    zc, _, _ = built(np.zeros(posed.n), posed.p, posed.lb, posed.ub)
     np.testing.assert_array_equal(za, kept)
     assert not np.array_equal(zc, za)
+
+
+def test_cached_loads_a_compiled_library_and_never_compiles():
+    """``one_call="cached"`` runs the virtual machine while the disk cache has no library for
+    the structure (it compiles nothing), and loads the library once an explicit ``"jit"`` run
+    has compiled it; both answers pass the verdict and are the same bits."""
+    form, states = _states("trento-brittle-start", steps=3)
+    scene, state, t = states[-1]
+    default = registry.solver("casadi_newton", one_call="cached")
+    assert registry.solver("casadi_newton").one_call == "off"
+    a = default.solve(form.pose(scene, state, t + 0.01, 0.01))
+    assert a.status.ok and a.info["one_call"] and not a.info["one_call_compiled"]
+    assert not list(onecall.cache_dir().glob("newton_*.so"))   # nothing was compiled
+    if onecall.compiler() is None:
+        pytest.skip("no C compiler: nothing to cache")
+    j = registry.solver("casadi_newton", one_call="jit").solve(form.pose(scene, state,
+                                                                          t + 0.01, 0.01))
+    assert j.info["one_call_compiled"] and not j.info["one_call_cached"]
+    b = default.solve(form.pose(scene, state, t + 0.01, 0.01))
+    assert b.status.ok and b.info["one_call_compiled"] and b.info["one_call_cached"]
+    np.testing.assert_array_equal(a.z, b.z)
+    np.testing.assert_array_equal(j.z, b.z)

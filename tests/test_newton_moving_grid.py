@@ -92,16 +92,22 @@ def test_a_bed_just_above_threshold_grows_like_the_similarity_solution(factor, r
     scene = near_threshold(factor)
     sim = similarity_of(scene)
     kw = dict(t_end=1.0, dt=0.01, cells=100, save_times=[], progress=False)
-    runs = {s: lcp_basal.simulate(scene, "moving_grid", s, **kw)
-            for s in ("enumeration", "casadi_newton")}
+    # the Python iteration (the watchdog and the guess are its subject) and the one call per
+    # step (in CasADi's virtual machine: nothing to compile), which iterates to round-off
+    runs = {s: lcp_basal.simulate(scene, "moving_grid", s.split(":")[0], **kw,
+                                  solver_options={"one_call": s.split(":")[1]} if ":" in s
+                                  else None)
+            for s in ("enumeration", "casadi_newton:off", "casadi_newton:vm")}
     for s, res in runs.items():
         assert res.success, (s, res.message)
         assert np.all(res.mode[1:] == "entrain"), s
         assert np.all(np.diff(res.h) > 0.0), s
         assert res.h[-1] == pytest.approx(float(sim.h(res.t[-1])), rel=0.01), s
-    a, b = runs["enumeration"], runs["casadi_newton"]
+    a, b, c = runs["enumeration"], runs["casadi_newton:off"], runs["casadi_newton:vm"]
     np.testing.assert_allclose(b.h, a.h, rtol=rtol, atol=0.0)
+    np.testing.assert_allclose(c.h, a.h, rtol=rtol, atol=0.0)
     assert np.mean(b.iterations[1:]) < 3.0   # Newton needs its guess and no more
+    assert np.mean(c.iterations[1:]) <= 4.0  # ... and to round-off, one or two more
 
 
 def test_first_step_thickness_is_the_first_backward_euler_step():
@@ -144,7 +150,7 @@ def test_the_monotone_search_stalls_where_the_watchdog_converges():
         step = form.pose(scene, state, 0.02, 0.01)
         step.h_guess = 0.8 * h2
         step.restarts = lambda: iter(())
-        outcome[watchdog] = CasadiNewton(watchdog=watchdog).solve(step)
+        outcome[watchdog] = CasadiNewton(watchdog=watchdog, one_call="off").solve(step)
     assert not outcome[0].status.ok
     good = outcome[5]
     assert good.status.ok and good.iterations <= 10

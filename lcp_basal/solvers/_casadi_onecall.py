@@ -4,7 +4,7 @@ Function, compiled to C when a compiler is there (issue 15).
 What the Function computes
 --------------------------
 For a :class:`~lcp_basal.problems.ParametricMCP` ``lb <= z <= ub ⊥ F(z, p)`` (its ``F_p``
-traced once with SX symbols) the Function ``newton(z0, p, lb, ub, psi_stop) -> (z, psi)`` runs
+traced once with SX symbols) the Function ``newton(z0, p, lb, ub, psi_stop) -> (z, psi, it)`` runs
 at most ``K`` iterations of the semismooth Newton method of
 :mod:`lcp_basal.solvers.casadi_newton` with Fischer--Burmeister and Billups' box extension (the
 same ``Phi``, the same element ``diag(Da) + diag(Db) F'`` of the generalized Jacobian, the kink
@@ -22,7 +22,8 @@ element ``1 - 1/sqrt(2)``):
 * an iteration that leaves ``psi`` no lower (a root to round-off, or a stall), or below
   ``psi_stop``, ends the iteration: the remaining ones are skipped by a switch, so ``K`` is an
   upper bound, not a cost (3-4 iterations from the moving grid's starting point);
-* ``psi`` at the returned point is the Function's residual output.
+* ``psi`` at the returned point is the Function's residual output, ``it`` the iterations
+  taken (the one that found no decrease included).
 
 The iteration is one Function called ``K`` times, so the code (and the compile time) is that of
 one iteration. The solver judges nothing from ``psi``: it computes the problem's verdict
@@ -41,8 +42,12 @@ is cached on disk under ``$LCP_BASAL_CACHE/casadi`` (default ``~/.cache/lcp_basa
 named by a hash of the structure's key, CasADi's version and the sources of the module that
 writes ``F`` and of this one (:func:`_library_key`), so later runs and processes load it in
 milliseconds without tracing; :func:`build` reports the generation and compile times. Without
-a compiler the same Function runs in CasADi's virtual machine. Nothing here is module state:
-the loaded Function and its buffers live in the caller's session store.
+a compiler the same Function runs in CasADi's virtual machine (built in 0.03-0.1 s at N = 16-200),
+evaluated on bound buffers (:class:`_Buffered`: CasADi's :meth:`casadi.Function.buffer`, no DM
+conversion); ``compile="cached"`` loads a library the cache already holds and otherwise runs
+the virtual machine, never compiling (on 174 steps of three scenes at N = 200 the two gave
+bit-identical answers). Nothing here is module state: the loaded Function and its buffers
+live in the caller's session store.
 """
 
 from __future__ import annotations
@@ -101,12 +106,13 @@ class _Direct:
         DP = ctypes.POINTER(ctypes.c_double)
         self.z0, self.p = np.zeros(n), np.zeros(npar)
         self.lb, self.ub, self.stop = np.zeros(n), np.zeros(n), np.zeros(1)
-        self.z, self.psi = np.zeros(n), np.zeros(1)
+        self.z, self.psi, self.count = np.zeros(n), np.zeros(1), np.zeros(1)
         self.iw = np.zeros(max(n_iw, 1), dtype=np.int64)
         self.w = np.zeros(max(n_w, 1))
         self._arg = (DP * n_arg)(*[a.ctypes.data_as(DP) for a in (self.z0, self.p, self.lb,
                                                                   self.ub, self.stop)])
-        self._res = (DP * n_res)(self.z.ctypes.data_as(DP), self.psi.ctypes.data_as(DP))
+        self._res = (DP * n_res)(*[a.ctypes.data_as(DP) for a in (self.z, self.psi,
+                                                                  self.count)])
         fn.argtypes = [ctypes.POINTER(DP), ctypes.POINTER(DP), ctypes.c_void_p,
                        ctypes.c_void_p, ctypes.c_int]
         fn.restype = ctypes.c_int
@@ -121,7 +127,7 @@ class _Direct:
         self.stop[0] = psi_stop
         if self._fn(self._arg, self._res, self._iwp, self._wp, 0) != 0:
             raise RuntimeError("the compiled Newton function returned an error")
-        return self.z.copy(), float(self.psi[0])
+        return self.z.copy(), float(self.psi[0]), int(self.count[0])
 
 
 class _Buffered:
@@ -134,11 +140,11 @@ class _Buffered:
     def __init__(self, function, n: int, npar: int):
         self.z0, self.p = np.zeros(n), np.zeros(npar)
         self.lb, self.ub, self.stop = np.zeros(n), np.zeros(n), np.zeros(1)
-        self.z, self.psi = np.zeros(n), np.zeros(1)
+        self.z, self.psi, self.count = np.zeros(n), np.zeros(1), np.zeros(1)
         buf, self._eval = function.buffer()
         for i, a in enumerate((self.z0, self.p, self.lb, self.ub, self.stop)):
             buf.set_arg(i, memoryview(a))
-        for i, a in enumerate((self.z, self.psi)):
+        for i, a in enumerate((self.z, self.psi, self.count)):
             buf.set_res(i, memoryview(a))
         self._buf = buf  # the views are bound to it: keep it alive with the arrays
 
@@ -149,7 +155,7 @@ class _Buffered:
         np.minimum(ub, _BIG, out=self.ub)
         self.stop[0] = psi_stop
         self._eval()
-        return self.z.copy(), float(self.psi[0])
+        return self.z.copy(), float(self.psi[0]), int(self.count[0])
 
 
 @dataclass
@@ -159,7 +165,7 @@ class OneCall:
     Attributes
     ----------
     function : casadi.Function
-        ``newton(z0, p, lb, ub, psi_stop) -> (z, psi)``.
+        ``newton(z0, p, lb, ub, psi_stop) -> (z, psi, iterations)``.
     compiled : bool
         True when it runs as compiled C.
     generate_time, compile_time : float
@@ -187,12 +193,13 @@ class OneCall:
     direct: object = None
 
     def __call__(self, z0, p, lb, ub, psi_stop=0.0):
-        """``(z, psi)`` from ``z0``, stopping once ``psi <= psi_stop`` (or no longer
-        decreasing): on zero-copy buffers (``direct``) when there are, else a CasADi call."""
+        """``(z, psi, iterations)`` from ``z0``, stopping once ``psi <= psi_stop`` (or no
+        longer decreasing; ``iterations``: those taken, the last one included): on zero-copy
+        buffers (``direct``) when there are, else a CasADi call."""
         if self.direct is not None:
             return self.direct(z0, p, lb, ub, psi_stop)
         out = self.function(z0, p, np.maximum(lb, -_BIG), np.minimum(ub, _BIG), psi_stop)
-        return np.asarray(out[0]).reshape(-1), float(out[1])
+        return np.asarray(out[0]).reshape(-1), float(out[1]), int(out[2])
 
 
 def _fb(ca, a, b):
@@ -315,7 +322,7 @@ def _library_key(problem, iterations, steps, sigma) -> str:
 
 
 #: Version of the generated function's layout (part of the cache key)
-_FORMAT = 4
+_FORMAT = 5
 
 
 def build(problem, iterations: int = 6, steps: int = 3, sigma: float = 1e-4,
@@ -329,17 +336,19 @@ def build(problem, iterations: int = 6, steps: int = 3, sigma: float = 1e-4,
         ``K`` Newton iterations and ``L`` Armijo step lengths.
     sigma : float
         Armijo constant.
-    compile : {"auto", "yes", "no"}
-        Compile to C ("auto": when a compiler is found).
+    compile : {"auto", "yes", "no", "cached"}
+        Compile to C ("auto": when a compiler is found); ``"cached"``: load the compiled
+        library when the disk cache has it (compiled by an earlier ``"yes"``/``"auto"``
+        build, in any process), else the virtual machine -- never compile.
     """
     t0 = time.perf_counter()
     n, npar = problem.n, problem.p.size
-    cc = compiler() if compile != "no" else None
+    cc = compiler() if compile in ("auto", "yes") else None
     if compile == "yes" and cc is None:
         from ..errors import SolverUnavailable
         raise SolverUnavailable("casadi_newton one_call='jit' needs a C compiler (cc or gcc "
                                 "on the path, or $CC); use one_call='vm' or 'off'")
-    if cc is not None:
+    if cc is not None or compile == "cached":
         so = cache_dir() / f"newton_{_library_key(problem, iterations, steps, sigma)}.so"
         if so.exists():  # compiled before, by this or another run: load it, trace nothing
             return _load(so, n, npar, time.perf_counter() - t0, 0.0, True, iterations, steps)
@@ -386,7 +395,8 @@ def _buffered(function, n: int, npar: int):
 
 
 def _function(problem, iterations, steps, sigma):
-    """The CasADi Function ``newton(z0, p, lb, ub) -> (z, psi)`` (module docstring)."""
+    """The CasADi Function ``newton(z0, p, lb, ub, psi_stop) -> (z, psi, iterations)``
+    (module docstring)."""
     import casadi as ca
     n, npar = problem.n, problem.p.size
     kinds = _kinds(problem.lb, problem.ub)
@@ -446,7 +456,9 @@ def _function(problem, iterations, steps, sigma):
     zk = zm
     psik = 0.5 * ca.dot(Pm, Pm)
     dk = psik <= stopm
+    count = 0  # the iterations taken: those entered before the switch says done
     for _ in range(iterations):
+        count = count + (1 - dk)
         zk, psik, dk = iterate(dk, zk, psik, dk, pm, lbm, ubm, stopm)
-    return ca.Function("lcp_basal_newton", [zm, pm, lbm, ubm, stopm], [zk, psik], opts)
+    return ca.Function("lcp_basal_newton", [zm, pm, lbm, ubm, stopm], [zk, psik, count], opts)
 

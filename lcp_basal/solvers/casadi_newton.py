@@ -78,13 +78,18 @@ nothing, and a session is discarded by the core after any solve that is not SOLV
 
 One call per step
 -----------------
-With ``one_call`` (off by default) a :class:`~lcp_basal.problems.ParametricMCP` is first solved
-by one call of a CasADi Function holding the whole iteration (FB merit, Armijo search over
-halved steps, the moving grid's bordered tridiagonal Jacobian eliminated in SX), compiled to C
-and cached on disk when a compiler is there (:mod:`lcp_basal.solvers._casadi_onecall`); its
-answer is kept when the problem's verdict residual meets ``tol``, and otherwise this module's
-iteration runs from the usual start. At N = 200 the call costs 35-48 us (about 8 gtsv floors)
-against 2-4 ms for the iteration below (``benchmarks/README.md``, issue 15).
+With ``one_call`` other than ``"off"`` a :class:`~lcp_basal.problems.ParametricMCP` is first
+solved by one call of a CasADi Function holding the whole iteration (FB merit, Armijo search
+over halved steps, the moving grid's bordered tridiagonal Jacobian eliminated in SX): compiled C
+(``"jit"``, ``"auto"``; ``"cached"`` only loads a library the disk cache holds) or CasADi's
+virtual machine (:mod:`lcp_basal.solvers._casadi_onecall`); its answer is kept when the
+problem's verdict residual meets ``tol``, and otherwise this module's iteration runs from the
+usual start. At N = 200 the compiled call costs 35-48 us (about 8 gtsv floors), the virtual
+machine's 150-190 us, against 2-4 ms for the iteration below (``benchmarks/README.md``, issue
+15). It is not the default: compiling costs 6-15 s per grid size and structure; a
+ParametricMCP without the bordered tridiagonal pattern gets CasADi's symbolic dense solve,
+whose code grows as n^3; and this module's session contract (a trace per structure in
+``session.store["casadi_functions"]``, reused with warm starts) is what callers rely on.
 """
 
 from __future__ import annotations
@@ -253,15 +258,20 @@ class CasadiNewton(Solver):
         (diagnostics only).
     linear_solver : {"auto", "dense", "sparse"}
         ``"auto"``: sparse (``spsolve``) when the Jacobian is a sparse matrix, else dense.
-    one_call : {"off", "auto", "jit", "vm"}
+    one_call : {"off", "cached", "auto", "jit", "vm"}
         A :class:`~lcp_basal.problems.ParametricMCP` solved by one CasADi Function call per
         step (:mod:`lcp_basal.solvers._casadi_onecall`: ``one_call_iterations`` Newton
         iterations with an Armijo search over ``one_call_steps`` step lengths, the bordered
         tridiagonal elimination in SX), compiled to C and cached on disk (``"jit"``; ``"auto"``:
-        when a C compiler is found, else CasADi's virtual machine, ``"vm"``). Its answer is
-        kept when the problem's verdict residual meets ``tol``; otherwise this solver's Python
-        iteration runs as with ``"off"`` (the default: compiling takes 5-10 s per grid size and
-        structure the first time).
+        when a C compiler is found, else CasADi's virtual machine, ``"vm"``). ``"cached"``
+        loads the compiled Function when the disk cache holds it (an earlier ``"jit"`` or
+        ``"auto"`` run compiled it) and otherwise runs the virtual machine: it never compiles
+        (6-15 s per grid size and structure the first time, where a whole 400-step run of the
+        Python iteration at N = 200 takes about 1 s; the virtual machine's Function is built
+        in 0.1 s and its step costs a tenth of the Python iteration's). The answer of the one
+        call is kept when the problem's verdict residual meets ``tol``; otherwise this
+        solver's Python iteration runs as with ``"off"`` (the default: the Python iteration
+        only; see the module docstring for why).
     one_call_iterations, one_call_steps : int
         ``K`` and ``L`` of the one-call Function.
     """
@@ -287,7 +297,7 @@ class CasadiNewton(Solver):
         super().__post_init__()
         choices = {"merit": ("fb", "min"), "jacobian": ("auto", "casadi", "given", "fd"),
                    "linear_solver": ("auto", "dense", "sparse"),
-                   "one_call": ("off", "auto", "jit", "vm")}
+                   "one_call": ("off", "cached", "auto", "jit", "vm")}
         for k, allowed in choices.items():
             if getattr(self, k) not in allowed:
                 raise SettingError(f"CasadiNewton.{k} = {getattr(self, k)!r}; choose one of "
@@ -485,7 +495,8 @@ class CasadiNewton(Solver):
         built = session.store.get(key)
         t1 = time.perf_counter()
         if built is None:
-            mode = {"auto": "auto", "jit": "yes", "vm": "no"}[self.one_call]
+            mode = {"auto": "auto", "jit": "yes", "vm": "no",
+                    "cached": "cached"}[self.one_call]
             try:
                 built = onecall.build(mcp, iterations=K, steps=L, sigma=self.sigma,
                                       compile=mode)
@@ -504,7 +515,7 @@ class CasadiNewton(Solver):
         try:
             # stop once |Phi| is a thousandth of tol (the iteration's merit is in the
             # problem's scaling of F, not the verdict's: the verdict below decides)
-            z, psi = built(z0, mcp.p, mcp.lb, mcp.ub, 0.5 * (1e-3 * self.tol) ** 2)
+            z, psi, it = built(z0, mcp.p, mcp.lb, mcp.ub, 0.5 * (1e-3 * self.tol) ** 2)
         except Exception:  # noqa: BLE001 - a failed call falls back to the Python iteration
             return None
         if not np.all(np.isfinite(z)):
@@ -518,8 +529,8 @@ class CasadiNewton(Solver):
                 "one_call_generate_time": built.generate_time,
                 "one_call_cached": built.cached}
         return Solution(z=z, status=Status.SOLVED,
-                        message=f"one call of {K} Newton iterations, scaled residual "
-                                f"{nat:.3g} <= tol", iterations=K, setup_time=t1 - t0,
+                        message=f"one call: {it} Newton iterations, scaled residual "
+                                f"{nat:.3g} <= tol", iterations=it, setup_time=t1 - t0,
                         solve_time=time.perf_counter() - t1, info=info)
 
     def _direction(self, kind, J, Phi, g, psi):
