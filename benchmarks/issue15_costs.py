@@ -10,6 +10,12 @@ solver's own work, the core's residual check, read, the loop's bookkeeping:
 ``simulate``, chunked and per step (:func:`lcp_basal.bench.compiled.loop_rows`), about a
 minute.
 
+``python benchmarks/issue15_costs.py --osqp [--repeats R]`` measures the OSQP route alone (about
+10 s a repeat): per case at N = 200 the benchmark runner's wall-clock floors, and the CPU time
+of a step (``time.process_time`` from ``pose`` to ``read``, median over the steps posed to a
+solver) over a gtsv floor timed the same way (the least of 7 batches), with the load average
+before and after; the medians over the repeats (:func:`osqp_route`).
+
 Run: ``python benchmarks/issue15_costs.py [--out DIR]`` (about 5 minutes). Prints one line per
 run and a markdown table of the medians over the benchmark's five cases (``default`` dt, N =
 200; the OSQP route also at N = 50, 1000, 10^4 on ``columbia``). The one-call runs are preceded
@@ -21,6 +27,7 @@ times are printed.
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from pathlib import Path
@@ -79,6 +86,83 @@ def main(out: Path, sizes=(50, 1000, 10_000)):
         print(f"| {N} | {r:.1f} | {fl * 1e6:.3g} |")
 
 
+def _cpu_floor(N: int) -> float:
+    """A gtsv solve of size ``N`` in CPU seconds: the least of 7 batches of 200."""
+    import numpy as np
+    from scipy.linalg import lapack
+    dl, du = np.full(N - 1, -1.0), np.full(N - 1, -1.0)
+    d, b = np.full(N, 4.0), np.ones(N)
+    gtsv = lapack.dgtsv
+    best = math.inf
+    for _ in range(7):
+        c0 = time.process_time()
+        for _ in range(200):
+            gtsv(dl, d, du, b)
+        best = min(best, (time.process_time() - c0) / 200)
+    return best
+
+
+def _cpu_per_step(case, N: int) -> float:
+    """The median CPU time [s] of a step of moving_grid_linear/osqp on ``case`` (from the start
+    of ``pose`` to the end of the ``read`` that returns the state; steps a solver took)."""
+    import numpy as np
+    from lcp_basal import registry, simulate
+    from lcp_basal.formulation import Request
+    base = registry.load(registry.FORMULATION_GROUP, "moving_grid_linear")
+    clock = time.process_time
+    times, start = [], [0.0]
+
+    class Timed(base):
+        def pose(self, scene, state, t_new, dt):
+            start[0] = clock()
+            return super().pose(scene, state, t_new, dt)
+
+        def read(self, scene, state, problem, solution, t_new):
+            new = super().read(scene, state, problem, solution, t_new)
+            if not isinstance(new, Request):
+                times.append(clock() - start[0])
+            return new
+
+    Timed.__name__ = Timed.__qualname__ = "TimedMovingGridLinear"
+    simulate(case.get_scene(), Timed, "osqp", t_end=case.t_end, cells=N, dt=case.dt0,
+             save_times=case.times, progress=False, throw=True)
+    return float(np.median(times))
+
+
+def osqp_route(repeats: int = 3, N: int = 200):
+    """The OSQP route's cost per step on the five cases at ``N``: wall-clock floors through the
+    benchmark's runner and CPU floors (module docstring), ``repeats`` times; prints a line per
+    repeat and the medians. Returns ``{case: (wall floors, CPU floors)}`` (medians)."""
+    import gc
+    import os
+    case_list = all_cases(False)
+    refs = references(case_list, False, cache=Path("lcp-basal-issue15") / "references.json")
+    wall = {c.key: [] for c in case_list}
+    cpu = {c.key: [] for c in case_list}
+    for r in range(repeats):
+        load0 = os.getloadavg()[0]
+        for case in case_list:
+            rec = run(SPECS[0], case, N, case.dt0, refs[case.key], budget=120.0)
+            if not rec.ok:
+                print(f"{case.key}: {rec.message}", flush=True)
+            wall[case.key].append(rec.cost_ratio)
+            fl = _cpu_floor(N)
+            gc.collect()
+            cpu[case.key].append(_cpu_per_step(case, N) / fl)
+        load1 = os.getloadavg()[0]
+        print(f"repeat {r + 1}, load {load0:.1f}-{load1:.1f}: wall "
+              + " ".join(f"{k} {v[-1]:.1f}" for k, v in wall.items()) + ", CPU "
+              + " ".join(f"{k} {v[-1]:.1f}" for k, v in cpu.items()), flush=True)
+    out = {k: (statistics.median(wall[k]), statistics.median(cpu[k])) for k in wall}
+    print("\n| floors per step | " + " | ".join(out) + " | median |")
+    print("|---|" + "---|" * (len(out) + 1))
+    for i, what in enumerate(("wall (runner)", "CPU")):
+        vals = [v[i] for v in out.values()]
+        print(f"| {what} | " + " | ".join(f"{v:.1f}" for v in vals)
+              + f" | {statistics.median(vals):.1f} |")
+    return out
+
+
 def exact():
     """The exact pair's per-step breakdown and its cost through the loop (module docstring)."""
     from lcp_basal.bench.breakdown import breakdown
@@ -108,9 +192,14 @@ if __name__ == "__main__":
     ap.add_argument("--out", default="lcp-basal-issue15")
     ap.add_argument("--exact", action="store_true",
                     help="only the exact pair's breakdown and loop cost (about a minute)")
+    ap.add_argument("--osqp", action="store_true",
+                    help="only the OSQP route, wall and CPU floors (about 10 s a repeat)")
+    ap.add_argument("--repeats", type=int, default=3, help="repeats of --osqp")
     a = ap.parse_args()
     if a.exact:
         exact()
+    elif a.osqp:
+        osqp_route(a.repeats)
     else:
         Path(a.out).mkdir(parents=True, exist_ok=True)
         main(Path(a.out))
