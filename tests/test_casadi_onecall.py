@@ -188,3 +188,23 @@ def test_cached_loads_a_compiled_library_and_never_compiles():
     assert b.status.ok and b.info["one_call_compiled"] and b.info["one_call_cached"]
     np.testing.assert_array_equal(a.z, b.z)
     np.testing.assert_array_equal(j.z, b.z)
+
+
+def test_the_one_call_start_is_the_generic_starting_point():
+    """The one call's own start (no class tests, no np.clip) is the generic starting point of
+    the solvers' base for an MCP: the warm start when usable (else skipped), then x0, then
+    zeros, projected on the box."""
+    from lcp_basal.solvers.base import WarmStart, starting_point
+    from lcp_basal.solvers.casadi_newton import _mcp_start
+    form, states = _states("parez-stop", steps=4)
+    scene, state, t = states[-1]
+    posed = form.pose(scene, state, t + 0.01, 0.01)
+    far = np.full(posed.n, 1e6)   # outside the box in the bounded rates
+    nan = posed.x0.copy()
+    nan[0] = np.nan
+    for warm in (None, WarmStart(z=far), WarmStart(z=nan), WarmStart(z=np.ones(3)),
+                 WarmStart(z=-far)):
+        np.testing.assert_array_equal(_mcp_start(posed, warm), starting_point(posed, posed,
+                                                                              warm))
+    posed._x0, posed.h_guess = None, None   # no x0: zeros on the box
+    np.testing.assert_array_equal(_mcp_start(posed, None), starting_point(posed, posed, None))

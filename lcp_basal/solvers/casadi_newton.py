@@ -103,6 +103,7 @@ import numpy as np
 
 from ..errors import SettingError, SolverUnavailable, UnsupportedProblem
 from ..problems import LCP, MCP, MLCP, QP, LinearMCP, ParametricMCP, mcp_view
+from ..solution import new_solution
 from .base import Solution, Solver, Status, starting_point
 
 __all__ = ["CasadiNewton"]
@@ -359,7 +360,7 @@ class CasadiNewton(Solver):
         mcp = view.problem
         if (self.one_call != "off" and mcp is problem and isinstance(mcp, ParametricMCP)
                 and self.merit == "fb" and self.jacobian in ("auto", "casadi")):
-            sol = self._one_call(mcp, self._start(problem, mcp, warm_start), session, t0)
+            sol = self._one_call(mcp, _mcp_start(mcp, warm_start), session, t0)
             if sol is not None:
                 return sol
         F, Jac, jac_source, unchecked = self._maps(mcp, session.store)
@@ -518,7 +519,7 @@ class CasadiNewton(Solver):
             z, psi, it = built(z0, mcp.p, mcp.lb, mcp.ub, 0.5 * (1e-3 * self.tol) ** 2)
         except Exception:  # noqa: BLE001 - a failed call falls back to the Python iteration
             return None
-        if not np.all(np.isfinite(z)):
+        if not np.isfinite(z).all():
             return None
         nat = mcp.residuals(z).scaled  # the verdict's number (compiled for the moving grid)
         if not nat <= self.tol:
@@ -528,10 +529,10 @@ class CasadiNewton(Solver):
                 "one_call_compile_time": built.compile_time,
                 "one_call_generate_time": built.generate_time,
                 "one_call_cached": built.cached}
-        return Solution(z=z, status=Status.SOLVED,
-                        message=f"one call: {it} Newton iterations, scaled residual "
-                                f"{nat:.3g} <= tol", iterations=it, setup_time=t1 - t0,
-                        solve_time=time.perf_counter() - t1, info=info)
+        # (the dataclass __init__ of a Solution costs 1.3 us; the core fills residuals, tol)
+        return new_solution(z, Status.SOLVED, f"one call: {it} Newton iterations, scaled "
+                            f"residual {nat:.3g} <= tol", it, t1 - t0,
+                            time.perf_counter() - t1, None, info, None)
 
     def _direction(self, kind, J, Phi, g, psi):
         import scipy.sparse as sp
@@ -572,6 +573,22 @@ class CasadiNewton(Solver):
                 return zt, out
             t *= self.beta
         return None
+
+
+def _mcp_start(mcp: MCP, warm_start) -> np.ndarray:
+    """:func:`lcp_basal.solvers.base.starting_point` of an MCP that is its own view (never a QP,
+    so no KKT vector to assemble): the warm start's ``z``, else ``mcp.x0``, else zeros (a point
+    of the wrong size or not finite is skipped), projected on the box -- the same point in a
+    third of the time (its class tests and ``np.clip`` were 2-3 gtsv floors of a one-call step
+    at N = 200)."""
+    n = mcp.n
+    z0 = None if warm_start is None else warm_start.z
+    if z0 is None or np.size(z0) != n or not np.isfinite(z0).all():
+        z0 = mcp.x0
+        if z0 is None or np.size(z0) != n or not np.isfinite(z0).all():
+            z0 = np.zeros(n)
+    z0 = np.asarray(z0, dtype=float).reshape(-1)
+    return np.minimum(np.maximum(z0, mcp.lb), mcp.ub)
 
 
 def _check_trace(mcp: MCP, F_traced, z) -> None:
