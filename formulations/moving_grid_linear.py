@@ -121,9 +121,11 @@ On moving_grid's compiled route (numba installed) a step is posed in about 5 gts
 N = 200: moving_grid's step data, the condensation in one compiled pass
 (:mod:`lcp_basal_formulations._lagged_kernel`; the numpy/LAPACK path is the reference), and
 the QP as dense 2 x 2 data valid by construction (no scipy.sparse, no re-checks), with its
-fixed OSQP pattern and its KKT residuals in closed form (:class:`MovingGridLinearStep`); with
-the lean OSQP route (:mod:`lcp_basal.solvers.osqp_`) the whole step is about 19 floors of CPU
-(``benchmarks/README.md``, issue 15).
+fixed OSQP pattern and its KKT residuals in closed form, compiled
+(:class:`MovingGridLinearStep`); ``read`` makes the state in one compiled pass
+(:func:`~lcp_basal_formulations._lagged_kernel.profile`). With the lean OSQP route (:mod:`lcp_basal.solvers.osqp_`) the whole step is 19.5-25 wall-clock
+floors under a shared machine's load (about 18 expected on a quiet one; ``benchmarks/README.md``,
+issue 15).
 """
 
 from __future__ import annotations
