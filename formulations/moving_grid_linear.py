@@ -123,9 +123,9 @@ N = 200: moving_grid's step data, the condensation in one compiled pass
 the QP as dense 2 x 2 data valid by construction (no scipy.sparse, no re-checks), with its
 fixed OSQP pattern and its KKT residuals in closed form, compiled
 (:class:`MovingGridLinearStep`); ``read`` makes the state in one compiled pass
-(:func:`~lcp_basal_formulations._lagged_kernel.profile`). With the lean OSQP route (:mod:`lcp_basal.solvers.osqp_`) the whole step is 19.5-25 wall-clock
-floors under a shared machine's load (about 18 expected on a quiet one; ``benchmarks/README.md``,
-issue 15).
+(:func:`~lcp_basal_formulations._lagged_kernel.profile`). With the lean OSQP route
+(:mod:`lcp_basal.solvers.osqp_`) the whole step is 19.5-25 wall-clock floors under a shared
+machine's load (about 18 expected on a quiet one; ``benchmarks/README.md``, issue 15).
 """
 
 from __future__ import annotations
