@@ -147,12 +147,17 @@ def loop_rows(quick: bool = False, progress=None, repeats: int | None = None) ->
             _say(progress, rows[-1])
     for route in ("chunked", "per-step"):
         sc = [r for r in rows if r["case"] == "scaling" and r["route"] == route]
-        if len(sc) >= 2:   # the log-log slope of the seconds per step against N
-            x = np.log([r["N"] for r in sc])
-            y = np.log([r["cost"] * r["floor_us"] for r in sc])
+        # the log-log slope of the seconds per step against N, over the sizes whose marginal
+        # cost came out positive (on a loaded machine a short run's difference of two wall
+        # times can be <= 0: noise, not a cost); NaN with fewer than two
+        use = [r for r in sc if r["cost"] > 0]
+        slope = math.nan
+        if len(use) >= 2:
+            x = np.log([r["N"] for r in use])
+            y = np.log([r["cost"] * r["floor_us"] for r in use])
             slope = float(np.polyfit(x, y, 1)[0])
-            for r in sc:
-                r["slope"] = slope
+        for r in sc:
+            r["slope"] = slope
     return rows
 
 
