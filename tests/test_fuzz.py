@@ -569,19 +569,23 @@ def test_found_a_brittle_bed_a_hair_above_fragile():
     assert res.h[-1] == scene.H  # the jump to the floor, as for a fragile bed
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "moving_grid_linear's first step from a steady fragile flow tilted steeper (Trento walls, "
-    "steady at 31.7 deg, then 41.4 deg, dt = 0.005 s, N = 8) ends at h = 0.0176 m where "
-    "moving_grid gives 0.0251 m, with u = -9e-4 m/s near the base (1.5 % of the surface "
-    "velocity): the verdict accepts the step and no ValidityWarning is issued"))
 def test_found_moving_grid_linear_reverse_flow():
+    """Found by the fuzzer: moving_grid_linear's first step from a steady fragile flow tilted
+    steeper (Trento walls, steady at 31.7 deg, then 41.4 deg, dt = 0.005 s, N = 8) ended at
+    h = 0.0176 m where moving_grid gives 0.0251 m, with u = -9e-4 m/s near the base (1.5 % of
+    the surface velocity), the verdict accepting the step and no ValidityWarning issued. A
+    lagged profile that reverses the flow is now reported and the step taken fully implicitly:
+    moving_grid's thickness exactly, and no reverse flow."""
     import warnings
     from lcp_basal import Bed, InitialState
     from lcp_basal.errors import ValidityWarning
     scene = lcp_basal.builtin_scene("trento-brittle-start")
     scene = scene.replace(bed=Bed("fragile"), initial=InitialState("steady", theta_deg=31.7))
+    kw = dict(t_end=0.005, dt=0.005, cells=8, save_times=[], progress=False)
+    with pytest.warns(ValidityWarning, match="the lagged profile reverses the flow"):
+        res = lcp_basal.simulate(scene, "moving_grid_linear", **kw)
     with warnings.catch_warnings():
         warnings.simplefilter("error", ValidityWarning)
-        res = lcp_basal.simulate(scene, "moving_grid_linear", t_end=0.005, dt=0.005, cells=8,
-                                 save_times=[], progress=False)
+        ref = lcp_basal.simulate(scene, "moving_grid", **kw)
+    assert res.h[-1] == ref.h[-1]
     assert np.min(res.profiles[-1].u) >= -ROUNDOFF * _velocity_scale(res)
