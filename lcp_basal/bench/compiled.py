@@ -122,7 +122,11 @@ def loop_rows(quick: bool = False, progress=None, repeats: int | None = None) ->
                                          formulation_options=opts, progress=False, throw=False)
                 return time.perf_counter() - t0, res
 
-            wall(dt)  # warm: the kernels loaded, the grid constants of N cached
+            # warm: the kernels loaded (the chunk kernel too: a one-step run takes none, and in
+            # a fresh worker process its first call loaded it inside the timed run, 105 floors
+            # a step on the quick similarity case against 12.6 once loaded), the grid constants
+            # of N cached
+            wall(t_end)
             w1s, wns, fls = [], [], []
             for _ in range(repeats):
                 fls.append(measure_floor(N, repeats=15 if N < 10_000 else 31).median)
