@@ -769,7 +769,7 @@ class MovingGrid(Formulation):
         tol = solution.tol if solution.tol is not None else 0.0
         # a solver that decides the mode exactly (enumeration reports it) keeps its h; an
         # iterative one has its sub-tol changes snapped (see settle)
-        h = settle(problem, h, tol, exact=mode is not None)
+        h = settle(problem, h, tol, resolved=0.0 if mode is not None else None)
         if h == 0.0:
             v = np.zeros_like(v)
         if mode is None or mode in ("entrain", "detrain"):
@@ -790,7 +790,7 @@ class MovingGrid(Formulation):
         h = problem.thickness_of(z)
         mode = solution.info.get("mode")
         tol = solution.tol if solution.tol is not None else 0.0
-        h = settle(problem, h, tol, exact=mode is not None)
+        h = settle(problem, h, tol, resolved=0.0 if mode is not None else None)
         if mode is None or mode in ("entrain", "detrain"):
             mode = _classify(problem, None, h, tol)
         if h == 0.0:
@@ -1067,7 +1067,8 @@ def _snap(tol: float) -> float:
     return max(tol, 1e-12)
 
 
-def settle(problem: MovingGridStep, h: float, tol: float = 0.0, exact: bool = False) -> float:
+def settle(problem: MovingGridStep, h: float, tol: float = 0.0,
+           resolved: float | None = None) -> float:
     """The new thickness with what the verdict cannot resolve settled.
 
     ``tol`` is the verdict tolerance of the solution (:attr:`Solution.tol`): a layer within
@@ -1076,16 +1077,19 @@ def settle(problem: MovingGridStep, h: float, tol: float = 0.0, exact: bool = Fa
     ``h_arrest`` has stopped (``h = 0``). A change of ``h`` within ``tol`` of none is a bypass
     (``h^n`` exactly, ``e = d = 0``): an iterative solver's answer is only that accurate, and
     its sub-tol rates would otherwise add up over a steady run (casadi_newton drifted 9e-5 off
-    ``h_e`` in 1e5 steps). For an ``exact`` solution (one whose solver decided the mode
-    exactly, as enumeration does) only round-off (1e-12 ``ell_h``) is removed: snapping its
-    true sub-tol changes would freeze an approach to a steady state ``tol tau/dt`` short of it.
-    The label follows from ``tol`` either way (:func:`_classify`), so a solver converging only
-    to ``tol`` cannot make a bypass plateau look like detrainment.
+    ``h_e`` in 1e5 steps). ``resolved`` (default ``tol``) is the relative change the answer
+    does resolve, when the caller knows it is finer: 0 for an exact solution (one whose solver
+    decided the mode exactly, as enumeration does), so that only round-off (1e-12 ``ell_h``)
+    is removed, or the answer's own verdict residual (moving_grid_linear's polished QP
+    answers): snapping true sub-tol changes would freeze an approach to a steady state
+    ``tol tau/dt`` short of it. The floor and the label follow from ``tol`` either way
+    (:func:`_classify`), so a solver converging only to ``tol`` cannot make a bypass plateau
+    look like detrainment.
     """
     ell_h = max(problem.h_n, h, problem.h_scale)
     if problem.H is not None and abs(h - problem.H) <= _snap(tol) * ell_h:
         h = problem.H
-    if abs(h - problem.h_n) <= (1e-12 if exact else _snap(tol)) * ell_h:
+    if abs(h - problem.h_n) <= _snap(tol if resolved is None else resolved) * ell_h:
         h = problem.h_n
     if h <= problem.h_arrest * (1.0 + 1e-6):
         h = 0.0

@@ -497,14 +497,11 @@ class MovingGridLinear(MovingGrid):
         h = problem.h_n + problem.dt * sigma  # as velocities(z)
         if problem.H is not None and h > problem.H:
             h = problem.H  # round-off above the floor row's bound
-        # snap and label with the verdict's tolerance, as moving_grid does: a solver that
-        # converged only to tol cannot turn a floor step into a "detrain" of 1e-14 m
+        # snap the floor and label with the verdict's tolerance, as moving_grid does (a solver
+        # that converged only to tol cannot turn a floor step into a "detrain" of 1e-14 m), a
+        # bypass with the answer's own accuracy (_resolved)
         tol = solution.tol if solution.tol is not None else 0.0
-        # the floor with the verdict's tolerance (it is absorbing), a bypass with the answer's
-        # own accuracy (_resolved)
-        if nl.H is not None and abs(h - nl.H) <= max(tol, 1e-12) * max(nl.h_n, h, nl.h_scale):
-            h = nl.H
-        h = settle(nl, h, _resolved(solution, tol))
+        h = settle(nl, h, tol, resolved=_resolved(solution, tol))
         # the profile v0 + sigma v1 (its extremes, shear rates and discharge) in one compiled
         # pass where numba is (_lagged_kernel.profile), else numpy (velocities, _make_state)
         made = _lagged_kernel.profile(problem.v0, problem.v1, sigma, h, _nodes(self.cells)) \
@@ -535,10 +532,8 @@ class MovingGridLinear(MovingGrid):
         h_ref = max(record.h_ref, problem.h_n, h)
         if h_ref != record.h_ref:
             record = LagRecord(h_ref, record.warned, record.violations)
-        if not problem.convex:  # pose has reported it
-            record = replace(record, warned=record.warned or self.on_invalid == "warn",
-                             violations=record.violations + 1)
-        elif self._checks(record) and h > 0.0 and h != problem.h_n:
+        # (a step with k < 0 never gets here: pose posed it fully implicitly)
+        if self._checks(record) and h > 0.0 and h != problem.h_n:
             record = self._check_lag(problem, h, record, state, t_new)
         if made is not None:
             # moving_grid's _make_state of the same numbers (its numpy reference below)
@@ -617,8 +612,8 @@ def _new_state(t, h, y, u, e, d, mode, surface_velocity, discharge, basal_shear_
 
 def _resolved(solution, tol: float) -> float:
     """What a change of ``h`` must exceed to be kept (relative, :func:`settle`): the accuracy
-    the core's verdict measured on this answer (its scaled residual), at most ``tol`` and at
-    least round-off.
+    the core's verdict measured on this answer (its scaled residual), at most ``tol``
+    (:func:`settle` keeps round-off as the least).
 
     ``moving_grid`` snaps an iterative solver's sub-``tol`` changes, since its answer is only
     that accurate; here the step is a two-variable QP whose answer a pivoting solver, or OSQP's
@@ -630,7 +625,7 @@ def _resolved(solution, tol: float) -> float:
     acc = getattr(res, "scaled", math.nan) if res is not None else math.nan
     if not math.isfinite(acc):
         return tol
-    return min(tol, max(acc, 1e-12))
+    return min(tol, acc)
 
 
 def _record(state) -> LagRecord:
