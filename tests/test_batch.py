@@ -14,11 +14,9 @@ import lcp_basal
 from lcp_basal import simulate, simulate_batch
 from lcp_basal.errors import SettingError
 from lcp_basal import _compiled
+from same_run import assert_same_steps
 
 pytest.importorskip("numba", reason="numba is not installed: the batch needs compiled kernels")
-
-FIELDS = ("t", "h", "surface_velocity", "discharge", "basal_shear_rate", "max_shear_rate",
-          "e", "d", "residual", "complementarity", "iterations", "solves")
 
 
 def variant(name, i):
@@ -31,14 +29,7 @@ def variant(name, i):
 
 def assert_same(a, b):
     assert a.success and b.success, (a.message, b.message)
-    for name in FIELDS:
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    assert list(a.mode) == list(b.mode) and list(a.status) == list(b.status)
-    assert len(a.profiles) == len(b.profiles)
-    for p, q in zip(a.profiles, b.profiles):
-        assert p.t == q.t and p.h == q.h
-        np.testing.assert_array_equal(p.u, q.u)
-        np.testing.assert_array_equal(p.y, q.y)
+    assert_same_steps(a, b)
 
 
 def test_a_batch_equals_separate_runs_bitwise():

@@ -17,26 +17,17 @@ import lcp_basal
 from lcp_basal.errors import ConvergenceError, Interrupted, SettingError
 from lcp_basal.result import Result
 from lcp_basal.stepping import time_grid
+from same_run import assert_same_steps
 
 pytest.importorskip("numba", reason="numba is not installed: chunks need compiled kernels")
 
 from lcp_basal_formulations import moving_grid as mg  # noqa: E402
 from lcp_basal_formulations.moving_grid import MovingGrid  # noqa: E402
 
-FIELDS = ("t", "h", "surface_velocity", "discharge", "basal_shear_rate", "max_shear_rate",
-          "e", "d", "residual", "complementarity", "iterations", "solves")
-
 
 def assert_same(a, b):
     assert a.success == b.success and a.message == b.message, (a.message, b.message)
-    for name in FIELDS:
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    assert list(a.mode) == list(b.mode) and list(a.status) == list(b.status)
-    assert len(a.profiles) == len(b.profiles)
-    for p, q in zip(a.profiles, b.profiles):
-        assert p.t == q.t and p.h == q.h
-        np.testing.assert_array_equal(p.u, q.u)
-        np.testing.assert_array_equal(p.y, q.y)
+    assert_same_steps(a, b)
 
 
 @pytest.fixture
