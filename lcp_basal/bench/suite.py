@@ -192,7 +192,7 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
     pred = single.get("prediction", {"agreement": [], "breakdown": []})
     generic_rows, generic_summary = single.get("generic", ([], []))
     compiled_rows = single.get("compiled", [])
-    say("breakdown done")
+    say("units done")
     floors1 = {N: floor_mod.measure_floor(N) for N in sizes}
     keys = [c.key for c in case_list]
     floor_s = {n: f.median for n, f in floors0.items()}
