@@ -87,7 +87,22 @@ def compiler() -> str | None:
     return None
 
 
-class _Direct:
+class _Staged:
+    """The inputs of one call copied into the buffers the Function reads (bounds clipped to
+    +-_BIG), and its answer read back: shared by the two ways of calling it below."""
+
+    def _stage(self, z0, p, lb, ub, psi_stop):
+        self.z0[:] = z0
+        self.p[:] = p
+        np.maximum(lb, -_BIG, out=self.lb)
+        np.minimum(ub, _BIG, out=self.ub)
+        self.stop[0] = psi_stop
+
+    def _answer(self):
+        return self.z.copy(), float(self.psi[0]), int(self.count[0])
+
+
+class _Direct(_Staged):
     """The compiled Function called through ctypes on numpy buffers it owns (no CasADi DM
     conversion: the crossing costs 1-2 us instead of the 100-130 us of a ``casadi.Function``
     call with these four inputs at N = 200). The buffers and the work vectors are this
@@ -120,17 +135,13 @@ class _Direct:
         self._iwp, self._wp = self.iw.ctypes.data, self.w.ctypes.data
 
     def __call__(self, z0, p, lb, ub, psi_stop):
-        self.z0[:] = z0
-        self.p[:] = p
-        np.maximum(lb, -_BIG, out=self.lb)
-        np.minimum(ub, _BIG, out=self.ub)
-        self.stop[0] = psi_stop
+        self._stage(z0, p, lb, ub, psi_stop)
         if self._fn(self._arg, self._res, self._iwp, self._wp, 0) != 0:
             raise RuntimeError("the compiled Newton function returned an error")
-        return self.z.copy(), float(self.psi[0]), int(self.count[0])
+        return self._answer()
 
 
-class _Buffered:
+class _Buffered(_Staged):
     """A ``casadi.Function`` (the virtual machine's, or :func:`casadi.external`'s) evaluated on
     numpy buffers it owns through CasADi's :meth:`casadi.Function.buffer`: the arguments and
     results are bound once as memory views, so a call converts nothing (a plain call converts
@@ -149,13 +160,9 @@ class _Buffered:
         self._buf = buf  # the views are bound to it: keep it alive with the arrays
 
     def __call__(self, z0, p, lb, ub, psi_stop):
-        self.z0[:] = z0
-        self.p[:] = p
-        np.maximum(lb, -_BIG, out=self.lb)
-        np.minimum(ub, _BIG, out=self.ub)
-        self.stop[0] = psi_stop
+        self._stage(z0, p, lb, ub, psi_stop)
         self._eval()
-        return self.z.copy(), float(self.psi[0]), int(self.count[0])
+        return self._answer()
 
 
 @dataclass
