@@ -90,10 +90,18 @@ class Stream:
         self._last_flush = time.monotonic()
         self._profiles = []
         self._n = self._n_save = self._width = 0
+        import h5py
         try:
-            self._f = f = h5netcdf.File(self.path, "w")
+            # The HDF5 file is opened here and handed to h5netcdf, so that the columns can be
+            # grown and written through h5py's own datasets (see :meth:`_grow`).
+            self._h5 = h5py.File(self.path, "w", track_order=True)
         except OSError as exc:
             raise OutputError(f"cannot create {self.path}: {exc}") from None
+        try:
+            self._f = f = h5netcdf.File(self._h5, "w")
+        except BaseException:
+            self._h5.close()
+            raise
         f.dimensions = {"t": None, "t_save": None, "point": None}
         for name, (kind, units, long_name) in COLUMNS.items():
             dtype = {"phys": "f8", "stat": "f8", "int": "i8", "code": "i1"}[kind]
@@ -152,12 +160,31 @@ class Stream:
         m = int(cols["t"].size)
         if not m:
             return
-        f = self._f
         a, b = self._n, self._n + m
-        f.resize_dimension("t", b)
+        self._grow("t", COLUMNS, b)
         for name in COLUMNS:
-            f[name][a:b] = cols[name]
+            self._h5[name][a:b] = cols[name]
         self._n = b
+
+    def _grow(self, dim, names, size, axis=0) -> None:
+        """Resize the unlimited dimension ``dim`` and each of the variables ``names`` along it
+        (their axis ``axis``) to ``size``, and check that every one of them has that length.
+
+        h5netcdf's ``resize_dimension`` resizes the variables it finds in the dimension scale's
+        ``REFERENCE_LIST``; once, in a Dask worker in CI, one column kept length 0 after it
+        ("Can't broadcast (41,) -> (0,)"), which was never reproduced. Each variable is
+        therefore resized by name as well, and a length that still differs is an
+        :class:`~lcp_basal.errors.OutputError` naming the variable, not a broadcast error from
+        inside h5py.
+        """
+        self._f.resize_dimension(dim, size)
+        for name in names:
+            ds = self._h5[name]
+            if ds.shape[axis] != size:
+                ds.resize(size, axis=axis)
+            if ds.shape[axis] != size:
+                raise OutputError(f"{self.path}: variable {name!r} has length "
+                                  f"{ds.shape[axis]} along {dim!r} after resizing it to {size}")
 
     def write_profiles(self, rows) -> None:
         """Append profiles ``(t, h, y, u)``."""
@@ -166,10 +193,10 @@ class Stream:
         f = self._f
         width = max(r[2].size for r in rows)
         if width > self._width:
-            f.resize_dimension("point", width)
+            self._grow("point", ("y", "eta", "u"), width, axis=1)
             self._width = width
         a, b = self._n_save, self._n_save + len(rows)
-        f.resize_dimension("t_save", b)
+        self._grow("t_save", ("t_save", "h_save", "n_points", "y", "eta", "u"), b)
         Y = np.full((len(rows), width), np.nan)
         U = np.full((len(rows), width), np.nan)
         for i, (_, _, y, u) in enumerate(rows):
@@ -217,8 +244,12 @@ class Stream:
             self._f.attrs["message"] = message
             self._f.attrs["events_json"] = json.dumps([e.to_dict() for e in events])
         finally:
-            self._f.close()
-            self._f = None
+            try:
+                self._f.close()
+            finally:
+                # h5netcdf does not close a file it was handed
+                self._h5.close()
+                self._f = None
 
 
 def _number(x) -> float:

@@ -381,6 +381,27 @@ def test_xarray_opens_the_stream_with_coordinates_units_and_attributes(tmp_path)
     assert res.steps_ok.all() and Result.open(tmp_path / "o").solver == "enumeration"
 
 
+def test_a_dimension_resize_that_misses_variables_is_made_good(tmp_path, monkeypatch):
+    """The CI failure of session 6: in a Dask worker h5netcdf's ``resize_dimension`` left one
+    column at length 0 ("Can't broadcast (41,) -> (0,)"). Here it resizes nothing at all but
+    the dimension scale; the stream still writes every column and profile, equal to the run."""
+    import h5netcdf
+    real = h5netcdf.File.resize_dimension
+
+    def scale_only(self, dim, size):  # resize the dimension scale, none of its variables
+        self._h5file[dim].resize((size,)) if dim in self._h5file else real(self, dim, size)
+
+    mem = lcp_basal.simulate("columbia-decelerating", t_end=0.5, dt=0.01, cells=20)
+    monkeypatch.setattr(h5netcdf.File, "resize_dimension", scale_only)
+    path = output.write_result(mem, tmp_path / "r.nc")
+    monkeypatch.undo()
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        np.testing.assert_array_equal(ds.h.values, mem.h)
+        np.testing.assert_array_equal(ds.residual.values[1:], mem.residual)
+        k = ds.sizes["t_save"] - 1
+        np.testing.assert_array_equal(ds.u.values[k, :int(ds.n_points[k])], mem.profiles[-1].u)
+
+
 def test_result_write_is_atomic_and_keeps_an_earlier_result(tmp_path):
     res = lcp_basal.simulate("parez-brittle-start", t_end=1.0, dt=0.1)
     paths = res.write(tmp_path / "w")
