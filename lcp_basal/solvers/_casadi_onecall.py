@@ -133,6 +133,11 @@ class _Direct(_Staged):
         fn.restype = ctypes.c_int
         self._fn, self._lib = fn, lib
         self._iwp, self._wp = self.iw.ctypes.data, self.w.ctypes.data
+        #: ``(function, arg, res, iw, w)`` as addresses, for a compiled caller (the moving
+        #: grid's chunks of fixed steps call the function from numba on these same buffers)
+        self.addresses = np.array((ctypes.cast(fn, ctypes.c_void_p).value,
+                                   ctypes.addressof(self._arg), ctypes.addressof(self._res),
+                                   self._iwp, self._wp), dtype=np.int64)
 
     def __call__(self, z0, p, lb, ub, psi_stop):
         self._stage(z0, p, lb, ub, psi_stop)

@@ -487,14 +487,17 @@ class CasadiNewton(Solver):
         return Solution(z=zz, status=status, message=message, iterations=it,
                         setup_time=t1 - t0, solve_time=time.perf_counter() - t1, info=info)
 
-    def _one_call(self, mcp, z0, session, t0):
-        """The one-call path (``one_call`` setting): the Solution when its answer meets
-        ``tol`` on the problem's verdict residual, else None (the Python iteration follows)."""
+    def one_call_function(self, mcp, session):
+        """The one-call Newton Function of ``mcp``'s structure for this solver's settings
+        (:class:`~lcp_basal.solvers._casadi_onecall.OneCall`), built on first use and kept in
+        ``session.store``; ``False`` when it could not be built (said once per session and
+        structure; the Python iteration solves those steps). Shared by :meth:`_solve` and the
+        moving grid's chunks of fixed steps, so that both call the same Function on the same
+        buffers."""
         from . import _casadi_onecall as onecall
         K, L = self.one_call_iterations, self.one_call_steps
         key = onecall.key_of(mcp, K, L) + (self.sigma, self.one_call)
         built = session.store.get(key)
-        t1 = time.perf_counter()
         if built is None:
             mode = {"auto": "auto", "jit": "yes", "vm": "no",
                     "cached": "cached"}[self.one_call]
@@ -510,7 +513,13 @@ class CasadiNewton(Solver):
                               "iteration solves these steps", RuntimeWarning, stacklevel=4)
                 built = False
             session.store[key] = built
-            t1 = time.perf_counter()
+        return built
+
+    def _one_call(self, mcp, z0, session, t0):
+        """The one-call path (``one_call`` setting): the Solution when its answer meets
+        ``tol`` on the problem's verdict residual, else None (the Python iteration follows)."""
+        built = self.one_call_function(mcp, session)
+        t1 = time.perf_counter()
         if built is False:
             return None
         try:
