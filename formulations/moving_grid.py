@@ -814,20 +814,34 @@ class MovingGrid(Formulation):
 
     def fixed_chunks(self, scene, solver, session):
         """A runner of consecutive fixed steps in one compiled call for the time loop
-        (:class:`lcp_basal.stepping.FixedSteps`; see :class:`_Chunks`), or None where the
-        steps must go one by one: the numpy reference (``kernel="python"``), ``chunked =
-        False``, a solver other than ``enumeration`` itself with its prediction, or a
+        (:class:`lcp_basal.stepping.FixedSteps`; see :class:`_Chunks`, and for
+        ``casadi_newton`` with ``one_call`` :class:`._moving_grid_newton.NewtonChunks`), or
+        None where the steps must go one by one: the numpy reference (``kernel="python"``),
+        ``chunked = False``, a solver other than ``enumeration`` itself with its prediction
+        or ``casadi_newton`` itself with its one call, or a
         subclass that changes how a step is posed, read or hinted (its methods must see every
         step)."""
+        from lcp_basal.solvers.casadi_newton import CasadiNewton
         from lcp_basal.solvers.enumeration import Enumeration
         own = all(getattr(type(self), m) is getattr(MovingGrid, m)
                   for m in ("pose", "read", "advance", "warm_start", "_read_compiled",
                             "_thickness_guess"))
-        if not (self.chunked and own and type(solver) is Enumeration and solver.predict):
+        if not (self.chunked and own):
+            return None
+        # casadi_newton's one call per step (with the settings under which _solve takes it
+        # first): the steps in one compiled call too (formulations._moving_grid_newton)
+        newton = (type(solver) is CasadiNewton and solver.one_call != "off"
+                  and solver.merit == "fb" and solver.jacobian in ("auto", "casadi"))
+        if not (newton or (type(solver) is Enumeration and solver.predict)):
             return None
         kernels = self._kernels()
         if kernels is None:
             return None
+        if newton:
+            from . import _moving_grid_newton
+            ns = _moving_grid_newton.get()
+            return None if ns is None else _moving_grid_newton.NewtonChunks(
+                self, scene, solver, session, ns)
         return _Chunks(self, scene, solver, kernels)
 
     # -- adaptive steps (lcp_basal.stepping) -------------------------------------------------
