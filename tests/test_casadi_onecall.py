@@ -208,3 +208,103 @@ def test_the_one_call_start_is_the_generic_starting_point():
                                                                               warm))
     posed._x0, posed.h_guess = None, None   # no x0: zeros on the box
     np.testing.assert_array_equal(_mcp_start(posed, None), starting_point(posed, posed, None))
+
+
+# -- chunks of fixed steps (formulations/_moving_grid_newton.py) ---------------------------------
+def _ramped(name):
+    """A scene whose inclination ramps up and then steps down within the run."""
+    import dataclasses
+    sc = lcp_basal.get_scene(name)
+    th = sc.protocol.schedule[0][1]
+    proto = lcp_basal.Protocol.steps([(0.0, th), (0.1, th + 0.8, 0.25), (0.6, th - 0.3)])
+    return dataclasses.replace(sc, protocol=proto)
+
+
+@pytest.fixture
+def chunk_spy(monkeypatch):
+    """The chunks the one-call runner took: ``(j0, j1, steps, reason)``."""
+    pytest.importorskip("numba", reason="numba is not installed: chunks need compiled kernels")
+    from lcp_basal_formulations import _moving_grid_newton as mn
+    calls = []
+    take = mn.NewtonChunks.take
+
+    def counted(self, state, times, j0, j1):
+        block = take(self, state, times, j0, j1)
+        calls.append((j0, j1, block.n, block.reason))
+        return block
+
+    monkeypatch.setattr(mn.NewtonChunks, "take", counted)
+    return calls
+
+
+def _one_call_runs(scene, mode, **kw):
+    """The per-step one-call run and the chunked one (the default)."""
+    kw = dict(dict(cells=N, progress=False, solver_options={"one_call": mode}), **kw)
+    slow = lcp_basal.simulate(scene, "moving_grid", "casadi_newton",
+                              formulation_options={"chunked": False}, **kw)
+    fast = lcp_basal.simulate(scene, "moving_grid", "casadi_newton", **kw)
+    return slow, fast
+
+
+@pytest.mark.parametrize("mode", ["vm", "jit"])
+@pytest.mark.parametrize("scene, kw", [
+    ("parez-brittle-start", dict(t_end=3.0)),       # brittle start, floor contact
+    ("columbia-fragile-start", dict(t_end=1.0)),    # fragile bed (a free rate), walls
+    ("parez-stop", dict()),                         # detrains, arrests, rests; Python steps
+    ("columbia-decelerating", dict(t_end=1.0)),
+    ("ramped", dict(t_end=1.0)),                    # theta(t) changes within chunks
+])
+def test_one_call_chunks_equal_the_per_step_one_call_bitwise(chunk_spy, mode, scene, kw):
+    """The chunked one-call route (the loop hands the runner consecutive fixed steps) records
+    every number, mode, status and saved profile of the per-step one-call route to the bit;
+    the steps it leaves (starts from rest, one calls above tol) are the per-step route's."""
+    from same_run import assert_same_steps
+    if mode == "jit" and onecall.compiler() is None:
+        pytest.skip("no C compiler: the jit chunks call a compiled library")
+    sc = _ramped("trento-brittle-start") if scene == "ramped" else scene
+    slow, fast = _one_call_runs(sc, mode, **kw)
+    assert fast.success and slow.success
+    assert fast.message == slow.message
+    assert_same_steps(slow, fast)
+    taken = sum(c[2] for c in chunk_spy)
+    assert taken >= 0.8 * fast.status.size, chunk_spy[:5]
+
+
+def test_a_one_call_above_tol_leaves_the_step_to_the_python_iteration(chunk_spy):
+    """With one Newton iteration and one step length the one call rarely meets tol: the chunks
+    stop there, the per-step route's Python iteration takes the step, and the run is the
+    per-step run's to the bit."""
+    from same_run import assert_same_steps
+    kw = dict(t_end=0.2, solver_options={"one_call": "vm", "one_call_iterations": 1,
+                                         "one_call_steps": 1})
+    slow, fast = _one_call_runs("columbia-decelerating", "vm", **kw)
+    assert fast.success
+    assert_same_steps(slow, fast)
+    assert any(c[3] == "one call above tol" for c in chunk_spy)
+
+
+def test_one_call_chunks_are_offered_only_for_the_one_call_settings():
+    pytest.importorskip("numba", reason="numba is not installed: chunks need compiled kernels")
+    from lcp_basal.solvers.base import Session  # noqa: F401 - the solvers' own sessions
+    from lcp_basal_formulations._moving_grid_newton import NewtonChunks
+    sc = lcp_basal.get_scene("columbia-decelerating")
+    form = MovingGrid(cells=N)
+    for opts, chunked in (({"one_call": "vm"}, True), ({"one_call": "cached"}, True),
+                          ({}, False), ({"one_call": "vm", "merit": "min"}, False),
+                          ({"one_call": "vm", "jacobian": "fd"}, False)):
+        s = registry.solver("casadi_newton", **opts)
+        got = form.fixed_chunks(sc, s, s.prepare())
+        assert isinstance(got, NewtonChunks) == chunked, opts
+    s = registry.solver("casadi_newton", one_call="vm")
+    assert MovingGrid(cells=N, chunked=False).fixed_chunks(sc, s, s.prepare()) is None
+    assert MovingGrid(cells=N, kernel="python").fixed_chunks(sc, s, s.prepare()) is None
+
+
+def test_identical_chunked_one_call_runs_are_bit_identical_in_any_order():
+    from same_run import assert_same_steps
+    pytest.importorskip("numba", reason="numba is not installed: chunks need compiled kernels")
+    kw = dict(t_end=0.5, dt=0.01, cells=N, progress=False, solver_options={"one_call": "vm"})
+    a = lcp_basal.simulate("parez-stop", "moving_grid", "casadi_newton", **kw)
+    lcp_basal.simulate("columbia-decelerating", "moving_grid", "casadi_newton", **kw)
+    b = lcp_basal.simulate("parez-stop", "moving_grid", "casadi_newton", **kw)
+    assert_same_steps(a, b)
