@@ -415,6 +415,13 @@ class MovingGridStep(_Equations, ParametricMCP, ThicknessStep):
                        F_z=self._F)
 
     @property
+    def F_jac_p(self):
+        """``(F(z, p), F'(z, p))`` for CasADi symbols, the Jacobian stated from the equations
+        (:func:`_symbolic_jacobian`): read by ``casadi_newton``'s one call, whose iteration
+        then has a third fewer instructions than with AD of ``F``."""
+        return _symbolic_jacobian(self.structure)
+
+    @property
     def n(self) -> int:
         """Number of variables: ``N`` velocities and the rates' pairs."""
         return self.N + self._n_pairs
@@ -1143,6 +1150,77 @@ class _SymbolicStep(_Equations):
         self.H = H if has_floor else None
         self.G = self.g_perp * (tan_theta - self.tan_phi_c)
         self._viscous = self.chi * self.D * self._xp.sqrt(self.g_perp)
+        self._seen = None
+
+    def _system(self, h):
+        # the momentum rows' bands as _F built them, kept for _jacobian (the same SX nodes,
+        # so the generated code computes them once)
+        out = super()._system(h)
+        self._seen = (h,) + out
+        return out
+
+    def _jacobian(self, z, Fz):
+        """``F'(z)`` stated from the equations, given ``Fz = self._F(z)`` traced on this
+        object (its bands and ``h`` are reused).
+
+        At fixed ``h`` the momentum rows ``F_i = (A(h) v - b(h))_i / (diag_i U)`` are linear
+        in ``v = U z_v``: ``dF_i/dz_j = A_ij / diag_i`` (1 on the diagonal). ``h`` enters only
+        through the rate ``e - d`` (or ``s``), so the two rate columns are one column
+        ``dF_i/dh = ((A'v - b')_i / U - F_i diag'_i) / diag_i`` times ``dh/dz_N`` and
+        ``dh/dz_{N+1}``, with the bands' ``A' = k' T_k + A'_g T_A`` (``k = dt c/deta^2 ~
+        h^-3/2``: ``k' = -3k/(2h)``; the stretch ``dt a = 1 - h^n/h``: ``h^n/h^2``, 0 from
+        rest) and ``b' = -2 dt (mu_w/W) g_perp eta_s``. CasADi's AD of the whole ``F`` made
+        each rate column a forward sweep through every row (10 500 of the one-call
+        iteration's 26 000 instructions at N = 200). The few shear-rate and floor rows, and
+        ``dh/dz`` (its ``fmax`` at ``h_arrest``, CasADi's rule at a tie included), are
+        differentiated by CasADi."""
+        ca = self._xp.ca
+        N, U, dt, de = self.N, self.U, self.dt, self.deta
+        h, lower, diag, upper, _ = self._seen
+        n = Fz.shape[0]
+        c, _ = self._coefficients(h)
+        k = dt * c / (de * de)
+        kp = -1.5 * k / h
+        # the band products with z (F is linear in v = U z): with w_i = z_i - z_{i+1} (z_N =
+        # 0) and q_i = p_{i+1/2} w_i, the k-part of row i is q_i - q_{i-1} (p_{i-1/2} =
+        # p_{(i-1)+1/2}; the surface half cell 2 q_0), the stretch part eta_i/(2 deta)
+        # (w_{i-1} + w_i) (the surface 0.25 w_0)
+        pw, E = self.p_face, self._T.reshape(3, 3, N)[1, 0]
+        zv = [z[i] for i in range(N)] + [0.0]
+        w = [zv[i] - zv[i + 1] for i in range(N)]
+        q = [pw[i] * w[i] for i in range(N)]
+        Pk = [2.0 * q[0]] + [q[i] - q[i - 1] for i in range(1, N)]
+        dd = [kp * (2.0 * pw[0])] + [kp * (pw[i - 1] + pw[i]) for i in range(1, N)]
+        if self.from_rest:
+            num = [kp * Pk[i] for i in range(N)]
+        else:
+            Ap = self.h_n / (h * h)
+            PA = [0.25 * w[0]] + [E[i] * (w[i - 1] + w[i]) for i in range(1, N)]
+            num = [kp * Pk[i] + Ap * PA[i] for i in range(N)]
+            dd[0] = dd[0] + 0.25 * Ap
+        # b' = -2 dt (mu_w/W) g_perp eta_s, in units of U
+        cb = (2.0 * dt * self.wall * self.g_perp) / U
+        es = self._eta_s
+        # dF_i/dh, and the rate columns: dh/dz_N s times it, dh/dz_{N+1} = -dh/dz_N
+        hz = ca.jacobian(h, z)
+        s_e = hz[0, N]
+        rows, cols, vals = [], [], []
+        for i in range(N):
+            dFdh = ((num[i] + cb * es[i]) - Fz[i] * dd[i]) / diag[i]
+            if i > 0:
+                rows.append(i), cols.append(i - 1), vals.append(lower[i] / diag[i])
+            rows.append(i), cols.append(i), vals.append(ca.SX(1.0))
+            if i < N - 1:
+                rows.append(i), cols.append(i + 1), vals.append(upper[i] / diag[i])
+            ce = dFdh * s_e
+            rows.append(i), cols.append(N), vals.append(ce)
+            if not self.free_rate:
+                rows.append(i), cols.append(N + 1), vals.append(-ce)
+        tail = ca.jacobian(Fz[N:], z)
+        tr, tc = tail.sparsity().get_triplet()
+        for r, qq in zip(tr, tc):
+            rows.append(N + r), cols.append(qq), vals.append(tail[r, qq])
+        return ca.SX.triplet(rows, cols, ca.vertcat(*vals), n, n)
 
 
 @functools.lru_cache(maxsize=None)
@@ -1157,3 +1235,19 @@ def _symbolic_residual(structure):
 
     F.__qualname__ = f"moving_grid_residual{structure[1:]}"
     return F
+
+
+@functools.lru_cache(maxsize=None)
+def _symbolic_jacobian(structure):
+    """``(F(z, p), F'(z, p))`` of :class:`MovingGridStep` for CasADi symbols, ``F`` as
+    :func:`_symbolic_residual` traces it and ``F'`` stated (:meth:`_SymbolicStep._jacobian`;
+    ``tests/test_casadi_onecall.py`` checks it against CasADi's AD of ``F`` at random states
+    of every structure)."""
+
+    def FJ(z, p):
+        step = _SymbolicStep(structure, p)
+        Fz = step._F(z)
+        return Fz, step._jacobian(z, Fz)
+
+    FJ.__qualname__ = f"moving_grid_jacobian{structure[1:]}"
+    return FJ
