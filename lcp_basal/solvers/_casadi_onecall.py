@@ -188,6 +188,8 @@ class OneCall:
         ``K`` and ``L`` (see the module docstring).
     library : str or None
         The compiled library's path.
+    jacobian : str
+        Where ``F'`` came from: ``"stated"`` (the problem's ``F_jac_p``) or ``"casadi AD"``.
     direct : callable or None
         The zero-copy route of a call: :class:`_Direct` (ctypes on the compiled library) or
         :class:`_Buffered` (CasADi's buffers on the virtual machine's Function); None: a plain
@@ -203,6 +205,7 @@ class OneCall:
     steps: int
     library: str | None = None
     direct: object = None
+    jacobian: str = "casadi AD"
 
     def __call__(self, z0, p, lb, ub, psi_stop=0.0):
         """``(z, psi, iterations)`` from ``z0``, stopping once ``psi <= psi_stop`` (or no
@@ -266,8 +269,19 @@ def _solve_bordered(ca, J, rhs, N, n):
     lower = [J[i, i - 1] if i > 0 else 0.0 for i in range(N)]
     diag = [J[i, i] for i in range(N)]
     upper = [J[i, i + 1] if i < N - 1 else 0.0 for i in range(N)]
-    # right-hand sides of the sweep: the m border columns and rhs_v
-    B = [[J[i, N + j] for j in range(m)] + [rhs[i]] for i in range(N)]
+    # right-hand sides of the sweep: the m border columns and rhs_v; a column whose entries
+    # are the negations of an earlier one's (the moving grid's e and d enter its momentum rows
+    # only as e - d) is not swept: its solution is the negation
+    cols = [[J[i, N + j] for i in range(N)] for j in range(m)]
+    neg = {}
+    for j in range(m):
+        for k in range(j):
+            if k not in neg and all(_negates(cols[j][i], cols[k][i]) for i in range(N)):
+                neg[j] = k
+                break
+    swept = [j for j in range(m) if j not in neg]
+    B = [[cols[j][i] for j in swept] + [rhs[i]] for i in range(N)]
+    ms = len(swept)
     cp = [None] * N
     dp = [None] * N
     den = diag[0]
@@ -276,11 +290,14 @@ def _solve_bordered(ca, J, rhs, N, n):
     for i in range(1, N):
         den = diag[i] - lower[i] * cp[i - 1]
         cp[i] = upper[i] / den
-        dp[i] = [(B[i][k] - lower[i] * dp[i - 1][k]) / den for k in range(m + 1)]
+        dp[i] = [(B[i][k] - lower[i] * dp[i - 1][k]) / den for k in range(ms + 1)]
     Y = [None] * N
     Y[N - 1] = dp[N - 1]
     for i in range(N - 2, -1, -1):
-        Y[i] = [dp[i][k] - cp[i] * Y[i + 1][k] for k in range(m + 1)]
+        Y[i] = [dp[i][k] - cp[i] * Y[i + 1][k] for k in range(ms + 1)]
+    if neg:   # back to the m columns and rhs_v, negated columns included
+        Y = [[(-row[swept.index(neg[j])] if j in neg else row[swept.index(j)])
+              for j in range(m)] + [row[ms]] for row in Y]
     Ymat = ca.vertcat(*[ca.horzcat(*row) for row in Y])   # N x (m + 1)
     R = J[N:, :N]
     Bm = J[N:, N:]
@@ -290,6 +307,14 @@ def _solve_bordered(ca, J, rhs, N, n):
     dr = ca.solve(S, g)
     dv = Ymat[:, m] - ca.mtimes(Ymat[:, :m], dr)
     return ca.vertcat(dv, dr)
+
+
+def _negates(a, b) -> bool:
+    """True when the SX scalar ``a`` is the node ``-b`` (or both are zero)."""
+    import casadi as ca
+    if a.is_zero() and b.is_zero():
+        return True
+    return a.is_op(ca.OP_NEG) and ca.is_equal(a.dep(0), b, 1)
 
 
 #: Codes of the box kinds (``_kind_codes``)
@@ -316,15 +341,15 @@ def key_of(problem, iterations: int, steps: int):
             _kind_codes(problem.lb, problem.ub).tobytes(), iterations, steps)
 
 
-def _library_key(problem, iterations, steps, sigma) -> str:
+def _library_key(problem, iterations, steps, sigma, jacobian="auto") -> str:
     """The disk-cache name of ``problem``'s compiled Function: a hash of its key
     (:func:`key_of`), the Armijo constant, CasADi's version and the source of the module that
     writes ``F`` and of this one -- so an edit of the equations (or of this code) compiles
     afresh, and an unchanged structure loads without tracing."""
     import inspect
     import casadi as ca
-    h = hashlib.sha256(repr((key_of(problem, iterations, steps), sigma, ca.__version__,
-                             _FORMAT)).encode())
+    h = hashlib.sha256(repr((key_of(problem, iterations, steps), sigma, jacobian,
+                             ca.__version__, _FORMAT)).encode())
     for obj in (type(problem), build):
         try:
             h.update(Path(inspect.getsourcefile(obj)).read_bytes())
@@ -334,11 +359,11 @@ def _library_key(problem, iterations, steps, sigma) -> str:
 
 
 #: Version of the generated function's layout (part of the cache key)
-_FORMAT = 5
+_FORMAT = 6
 
 
 def build(problem, iterations: int = 6, steps: int = 3, sigma: float = 1e-4,
-          compile: str = "auto") -> OneCall:
+          compile: str = "auto", jacobian: str = "auto") -> OneCall:
     """The one-call Newton Function of ``problem``'s structure (module docstring).
 
     Parameters
@@ -352,23 +377,31 @@ def build(problem, iterations: int = 6, steps: int = 3, sigma: float = 1e-4,
         Compile to C ("auto": when a compiler is found); ``"cached"``: load the compiled
         library when the disk cache has it (compiled by an earlier ``"yes"``/``"auto"``
         build, in any process), else the virtual machine -- never compile.
+    jacobian : {"auto", "ad"}
+        ``F'`` from the problem's own statement when it has one (``F_jac_p(z, p) -> (F,
+        F')`` for CasADi symbols, as the moving grid's step), else CasADi's AD of ``F``;
+        ``"ad"``: always the AD.
     """
     t0 = time.perf_counter()
     n, npar = problem.n, problem.p.size
+    if jacobian == "auto" and getattr(problem, "F_jac_p", None) is None:
+        jacobian = "ad"   # (the same library as an explicit "ad")
+    source = "stated" if jacobian == "auto" else "casadi AD"
     cc = compiler() if compile in ("auto", "yes") else None
     if compile == "yes" and cc is None:
         from ..errors import SolverUnavailable
         raise SolverUnavailable("casadi_newton one_call='jit' needs a C compiler (cc or gcc "
                                 "on the path, or $CC); use one_call='vm' or 'off'")
     if cc is not None or compile == "cached":
-        so = cache_dir() / f"newton_{_library_key(problem, iterations, steps, sigma)}.so"
+        so = cache_dir() / f"newton_{_library_key(problem, iterations, steps, sigma, jacobian)}.so"
         if so.exists():  # compiled before, by this or another run: load it, trace nothing
-            return _load(so, n, npar, time.perf_counter() - t0, 0.0, True, iterations, steps)
-    newton = _function(problem, iterations, steps, sigma)
+            return _load(so, n, npar, time.perf_counter() - t0, 0.0, True, iterations, steps,
+                         source)
+    newton = _function(problem, iterations, steps, sigma, jacobian)
     gen = time.perf_counter() - t0
     if cc is None:
         return OneCall(newton, False, gen, 0.0, False, iterations, steps,
-                       direct=_buffered(newton, n, npar))
+                       direct=_buffered(newton, n, npar), jacobian=source)
     import casadi as ca
     t1 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -383,10 +416,10 @@ def build(problem, iterations: int = 6, steps: int = 3, sigma: float = 1e-4,
                         str(Path(tmp, "lcp_basal_newton.c")), "-lm"], check=True,
                        capture_output=True, timeout=600)
         os.replace(part, so)  # atomic: a concurrent run sees a whole library or none
-    return _load(so, n, npar, gen, time.perf_counter() - t2, False, iterations, steps)
+    return _load(so, n, npar, gen, time.perf_counter() - t2, False, iterations, steps, source)
 
 
-def _load(so: Path, n, npar, gen, comp, cached, iterations, steps) -> OneCall:
+def _load(so: Path, n, npar, gen, comp, cached, iterations, steps, source) -> OneCall:
     import casadi as ca
     fun = ca.external("lcp_basal_newton", str(so))
     try:
@@ -394,7 +427,7 @@ def _load(so: Path, n, npar, gen, comp, cached, iterations, steps) -> OneCall:
     except (OSError, AttributeError):  # no ctypes route on this platform: CasADi's buffers
         direct = _buffered(fun, n, npar)
     return OneCall(fun, True, gen, comp, cached, iterations, steps, library=str(so),
-                   direct=direct)
+                   direct=direct, jacobian=source)
 
 
 def _buffered(function, n: int, npar: int):
@@ -406,7 +439,7 @@ def _buffered(function, n: int, npar: int):
         return None
 
 
-def _function(problem, iterations, steps, sigma):
+def _function(problem, iterations, steps, sigma, jacobian="auto"):
     """The CasADi Function ``newton(z0, p, lb, ub, psi_stop) -> (z, psi, iterations)``
     (module docstring)."""
     import casadi as ca
@@ -414,8 +447,13 @@ def _function(problem, iterations, steps, sigma):
     kinds = _kinds(problem.lb, problem.ub)
     z, p = ca.SX.sym("z", n), ca.SX.sym("p", npar)
     lb, ub = ca.SX.sym("lb", n), ca.SX.sym("ub", n)
-    Fz = ca.SX(problem.F_p(z, p))
-    JF = ca.jacobian(Fz, z)
+    stated = getattr(problem, "F_jac_p", None) if jacobian == "auto" else None
+    if stated is not None:   # F and the Jacobian the problem states (one trace: shared nodes)
+        Fz, JF = stated(z, p)
+        Fz, JF = ca.SX(Fz), ca.SX(JF)
+    else:
+        Fz = ca.SX(problem.F_p(z, p))
+        JF = ca.jacobian(Fz, z)
     Phi, Da, Db = _phi(ca, kinds, z, Fz, lb, ub)
     J = ca.diag(Da) + ca.mtimes(ca.diag(Db), JF)
     J = ca.sparsify(J)

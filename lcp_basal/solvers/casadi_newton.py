@@ -275,6 +275,11 @@ class CasadiNewton(Solver):
         only; see the module docstring for why).
     one_call_iterations, one_call_steps : int
         ``K`` and ``L`` of the one-call Function.
+    one_call_jacobian : {"auto", "ad"}
+        ``F'`` in the one-call Function: the Jacobian the problem states when it states one
+        (``F_jac_p``, the moving grid's step: a third fewer instructions per iteration at N =
+        200; the answers agree with AD's to round-off), else CasADi's AD of ``F``; ``"ad"``:
+        always the AD (the Python iteration always uses AD).
     """
 
     name = "casadi_newton"
@@ -293,12 +298,14 @@ class CasadiNewton(Solver):
     one_call: str = "off"
     one_call_iterations: int = 6
     one_call_steps: int = 3
+    one_call_jacobian: str = "auto"
 
     def __post_init__(self):
         super().__post_init__()
         choices = {"merit": ("fb", "min"), "jacobian": ("auto", "casadi", "given", "fd"),
                    "linear_solver": ("auto", "dense", "sparse"),
-                   "one_call": ("off", "cached", "auto", "jit", "vm")}
+                   "one_call": ("off", "cached", "auto", "jit", "vm"),
+                   "one_call_jacobian": ("auto", "ad")}
         for k, allowed in choices.items():
             if getattr(self, k) not in allowed:
                 raise SettingError(f"CasadiNewton.{k} = {getattr(self, k)!r}; choose one of "
@@ -496,14 +503,14 @@ class CasadiNewton(Solver):
         buffers."""
         from . import _casadi_onecall as onecall
         K, L = self.one_call_iterations, self.one_call_steps
-        key = onecall.key_of(mcp, K, L) + (self.sigma, self.one_call)
+        key = onecall.key_of(mcp, K, L) + (self.sigma, self.one_call, self.one_call_jacobian)
         built = session.store.get(key)
         if built is None:
             mode = {"auto": "auto", "jit": "yes", "vm": "no",
                     "cached": "cached"}[self.one_call]
             try:
                 built = onecall.build(mcp, iterations=K, steps=L, sigma=self.sigma,
-                                      compile=mode)
+                                      compile=mode, jacobian=self.one_call_jacobian)
             except SolverUnavailable:
                 raise  # one_call="jit" without a compiler: the user asked for it
             except Exception as exc:  # noqa: BLE001 - a trace or compile that fails: say so
@@ -533,7 +540,7 @@ class CasadiNewton(Solver):
         nat = mcp.residuals(z).scaled  # the verdict's number (compiled for the moving grid)
         if not nat <= self.tol:
             return None
-        info = {"merit": "fb", "jacobian": "casadi AD (one call)", "merit_value": psi,
+        info = {"merit": "fb", "jacobian": f"{built.jacobian} (one call)", "merit_value": psi,
                 "restarts": 0, "one_call": True, "one_call_compiled": built.compiled,
                 "one_call_compile_time": built.compile_time,
                 "one_call_generate_time": built.generate_time,
