@@ -308,3 +308,84 @@ def test_identical_chunked_one_call_runs_are_bit_identical_in_any_order():
     lcp_basal.simulate("columbia-decelerating", "moving_grid", "casadi_newton", **kw)
     b = lcp_basal.simulate("parez-stop", "moving_grid", "casadi_newton", **kw)
     assert_same_steps(a, b)
+
+
+# -- the Jacobian the moving grid states (MovingGridStep.F_jac_p) ----------------------------------
+def _structure_ids():
+    from test_newton_moving_grid import STRUCTURES
+    return STRUCTURES, ["{}{}{}{}".format("fragile" if s["fragile"] else "brittle",
+                                          "-floor" if s["floor"] else "",
+                                          "-rest" if s["from_rest"] else "",
+                                          "-walls" if s["walls"] else "") for s in STRUCTURES]
+
+
+@pytest.mark.parametrize("structure", _structure_ids()[0], ids=_structure_ids()[1])
+def test_the_stated_jacobian_equals_casadi_ad_at_random_states(structure):
+    """At random steps of every structure and random z (rates of either sign, so h also meets
+    the h_arrest clamp) the stated F' equals CasADi's AD of F to 1e-12 of each row's largest
+    entry, with the same sparsity, and its F is the traced F to the bit."""
+    import casadi as ca
+    from test_newton_moving_grid import random_step
+    from lcp_basal_formulations.moving_grid import _symbolic_residual
+    rng = np.random.default_rng(abs(hash(tuple(structure.values()))) % 2 ** 32 + 11)
+    for _ in range(3):
+        step = random_step(rng, **structure)
+        zs, ps = ca.SX.sym("z", step.n), ca.SX.sym("p", step.p.size)
+        F = ca.SX(_symbolic_residual(step.structure)(zs, ps))
+        Fs, Js = step.F_jac_p(zs, ps)
+        ad = ca.Function("ad", [zs, ps], [F, ca.jacobian(F, zs)])
+        st = ca.Function("stated", [zs, ps], [Fs, Js])
+        assert ca.jacobian(F, zs).sparsity() == ca.SX(Js).sparsity()
+        for _ in range(5):
+            z = rng.standard_normal(step.n)
+            z[step.N:] = rng.uniform(-2.0, 2.0, step.n - step.N)
+            Fa, Ja = (np.array(x) for x in ad(z, step.p))
+            Fb, Jb = (np.array(x) for x in st(z, step.p))
+            np.testing.assert_array_equal(Fa, Fb)
+            size = np.abs(Ja).max(axis=1, keepdims=True)
+            assert np.all(np.abs(Jb - Ja) <= 1e-12 * size)
+
+
+def test_one_call_with_the_stated_jacobian_agrees_with_ad_and_enumeration():
+    """The one call with the stated F' (the default) and with AD: fewer instructions, the same
+    iterations, answers within round-off of each other and within the verdict's tol of the
+    exact step; the Solution says which Jacobian."""
+    form, states = _states("parez-stop", steps=6)
+    enum = registry.solver("enumeration")
+    stated = registry.solver("casadi_newton", one_call="vm")
+    ad = registry.solver("casadi_newton", one_call="vm", one_call_jacobian="ad")
+    s1, s2 = stated.prepare(), ad.prepare()
+    for scene, state, t in states[1:]:
+        posed = form.pose(scene, state, t + 0.01, 0.01)
+        a, b, c = stated.solve(posed, None, s1), ad.solve(posed, None, s2), enum.solve(posed)
+        assert a.info["one_call"] and b.info["one_call"]
+        assert a.info["jacobian"] == "stated (one call)"
+        assert b.info["jacobian"] == "casadi AD (one call)"
+        assert a.iterations == b.iterations
+        ha, hb, hc = (posed.unpack(x.z)[1] for x in (a, b, c))
+        scale = max(posed.h_n, hc, posed.h_scale)
+        assert abs(ha - hb) <= 1e-12 * scale and abs(ha - hc) <= 1e-8 * scale
+        np.testing.assert_allclose(a.z, b.z, rtol=0, atol=1e-10 * np.abs(b.z).max())
+    count = [onecall.build(posed, compile="no", jacobian=j).function.find_function(
+        "newton_full").n_instructions() for j in ("auto", "ad")]
+    assert count[0] < 0.8 * count[1]
+    with pytest.raises(SettingError, match="one_call_jacobian"):
+        registry.solver("casadi_newton", one_call_jacobian="given")
+
+
+def test_a_negated_border_column_is_solved_by_negation_to_the_bit(monkeypatch):
+    """The elimination sweeps the d column (the negation of the e column in the momentum rows)
+    only once; IEEE negation commutes with the sweep's operations, so the answer is the full
+    sweep's to the bit, with fewer instructions."""
+    form, states = _states("trento-brittle-start", steps=3)   # brittle: e and d
+    scene, state, t = states[-1]
+    posed = form.pose(scene, state, t + 0.01, 0.01)
+    once = onecall.build(posed, compile="no")
+    monkeypatch.setattr(onecall, "_negates", lambda a, b: False)
+    twice = onecall.build(posed, compile="no")
+    za, pa, ia = once(posed.x0, posed.p, posed.lb, posed.ub)
+    zb, pb, ib = twice(posed.x0, posed.p, posed.lb, posed.ub)
+    np.testing.assert_array_equal(za, zb)
+    assert (pa, ia) == (pb, ib)
+    n = [b.function.find_function("newton_full").n_instructions() for b in (once, twice)]
+    assert n[0] < n[1]
