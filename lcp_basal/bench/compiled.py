@@ -33,6 +33,18 @@ before (:mod:`lcp_basal.bench.floor`):
   included), the compiled calls alone, and the whole call (set-up, the first step taken the
   ordinary way, the results) per column-step.
 
+* ``newton-loop`` (issue 15's casadi_newton target): ``moving_grid`` + ``casadi_newton`` with
+  its one call (``one_call`` ``"jit"`` where a C compiler is found, and ``"vm"``) through the
+  public :func:`lcp_basal.simulate`, chunked (the default: the loop hands the runner of
+  :mod:`lcp_basal_formulations._moving_grid_newton` consecutive fixed steps), on the five
+  cases at ``N = 200``. The marginal cost of a step is ``(W_T - W_{T/2})`` over the steps
+  between ``T/2`` and ``T`` (each run builds -- or loads from the disk cache -- its one-call
+  Function per structure, a fixed cost of the run that a one-step run would not pay for the
+  layer's structure); steps the one call leaves to the Python iteration (the stop case's
+  two steps at the arrest) are included. The quick run measures ``"vm"`` only (no compiling),
+  on two of the cases (trento, columbia).
+  :func:`newton_targets` makes the target rows (the median over the cases and the worst).
+
 The first row (``section = "compile"``) says how long obtaining the compiled kernels took in
 this process and whether numba's on-disk cache served them. :func:`run` returns the rows
 (``section``, ...); :func:`lcp_basal.bench.suite.run` writes them to ``compiled.csv`` (sweep
@@ -49,7 +61,7 @@ import time
 import numpy as np
 
 __all__ = ["run", "loop_rows", "target", "exact_rows", "breakdown_rows", "batch_rows", "compile_row",
-           "QUICK_SIZES", "SIZES"]
+           "newton_loop_rows", "newton_targets", "QUICK_SIZES", "SIZES"]
 
 SIZES = (200, 1000, 10_000, 100_000)
 QUICK_SIZES = (200, 1000)
@@ -180,6 +192,77 @@ def target(rows) -> dict:
             "met": v <= 4}
 
 
+def newton_loop_rows(quick: bool = False, progress=None, repeats: int | None = None,
+                     modes=None) -> list[dict]:
+    """The ``newton-loop`` rows: the marginal cost of a chunked step of moving_grid +
+    casadi_newton's one call through the public loop (module docstring)."""
+    from lcp_basal.solvers._casadi_onecall import compiler
+    from .cases import cases
+    from .floor import measure_floor
+    import lcp_basal
+    repeats = (2 if quick else 3) if repeats is None else repeats
+    if modes is None:
+        modes = ("vm",) if quick else (("jit",) if compiler() else ()) + ("vm",)
+    # (the quick cases are too short for a difference of two wall times: 10 steps; the quick
+    # run takes two of the full cases instead)
+    case_list = [c for c in cases(False) if not quick or c.key in ("trento", "columbia")]
+    rows = []
+    for mode in modes:
+        for case in case_list:
+            scene, dt, t_end = case.get_scene(), case.dt0, case.t_end
+
+            def wall(t):
+                gc.collect()
+                t0 = time.perf_counter()
+                res = lcp_basal.simulate(scene, "moving_grid", "casadi_newton", cells=200,
+                                         dt=dt, t_end=t,
+                                         save_times=tuple(s for s in case.times if s <= t),
+                                         solver_options={"one_call": mode}, progress=False,
+                                         throw=False)
+                return time.perf_counter() - t0, res
+
+            wall(t_end)   # compiled (or loaded), the chunk kernels loaded
+            half = dt * round(0.5 * t_end / dt)
+            costs, fls = [], []
+            for _ in range(repeats):
+                fls.append(measure_floor(200, repeats=15).median)
+                wh, rh = wall(half)
+                wn, res = wall(t_end)
+                n = res.status.size - rh.status.size
+                costs.append((wn - wh) / max(n, 1) / fls[-1])
+            solved = np.asarray(res.solves) > 0
+            rows.append({"section": "newton-loop", "case": case.key, "kernel": mode,
+                         "route": "chunked", "N": 200, "K": 1, "steps": res.status.size,
+                         "floor_us": fls[-1] * 1e6, "cost": float(np.median(costs)),
+                         "cost_min": float(np.min(costs)), "cost_max": float(np.max(costs)),
+                         "solve": math.nan,
+                         "evaluations": float(np.mean(res.iterations[solved])),
+                         "kernel_only": math.nan, "whole_call": math.nan,
+                         "ok": bool(res.success),
+                         "note": "" if res.success else res.message[:160]})
+            _say(progress, rows[-1])
+    return rows
+
+
+def newton_targets(rows) -> list[dict]:
+    """Issue 15's casadi_newton targets from the ``newton-loop`` rows: <= 15 floors a step at
+    N = 200 with a C compiler (``one_call="jit"``), <= 40 without (``"vm"``), through the
+    public loop, chunked: the median over the cases and the worst case, in the layout of
+    :func:`lcp_basal.bench.tables.targets` (a mode not measured has no rows)."""
+    out = []
+    for mode, bound in (("jit", 15), ("vm", 40)):
+        vals = [r["cost"] for r in rows if r.get("section") == "newton-loop"
+                and r.get("kernel") == mode and math.isfinite(r["cost"])]
+        if not vals:
+            continue
+        for what, v in (("median of the cases", float(np.median(vals))),
+                        ("worst case", max(vals))):
+            out.append({"target": f"casadi_newton <= {bound}x floor per step at N = 200 "
+                                  f"(one_call={mode}, through simulate, chunked; {what})",
+                        "pair": "moving_grid/casadi_newton", "value": v, "met": v <= bound})
+    return out
+
+
 def _row(section, case, rec, kernel) -> dict:
     return {"section": section, "case": case, "kernel": kernel, "route": "per-step",
             "N": rec.N, "K": 1,
@@ -248,8 +331,8 @@ def compile_row() -> dict:
 def run(quick: bool = False, progress=None) -> list[dict]:
     """All the rows of this section."""
     first = compile_row()
-    return ([first] + loop_rows(quick, progress) + exact_rows(quick, progress)
-            + breakdown_rows(quick) + batch_rows(quick, progress))
+    return ([first] + loop_rows(quick, progress) + newton_loop_rows(quick, progress)
+            + exact_rows(quick, progress) + breakdown_rows(quick) + batch_rows(quick, progress))
 
 
 def _say(progress, row):

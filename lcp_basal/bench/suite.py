@@ -228,8 +228,10 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
     if compiled_rows:
         # issue 15's first target through the public loop: the cost table's instrumented
         # formulation sees every step, so it times the per-step route, not the chunked one
-        from .compiled import target
+        from .compiled import newton_targets, target
         summary["targets"].insert(1, target(compiled_rows))
+        # issue 15's casadi_newton targets through the public loop (the one call, chunked)
+        summary["targets"][3:3] = newton_targets(compiled_rows)
     # files
     all_recs = recs + sc_recs
     tables.write_csv(out / "runs.csv", [r.row() for r in all_recs])
