@@ -389,3 +389,17 @@ def test_a_negated_border_column_is_solved_by_negation_to_the_bit(monkeypatch):
     assert (pa, ia) == (pb, ib)
     n = [b.function.find_function("newton_full").n_instructions() for b in (once, twice)]
     assert n[0] < n[1]
+
+
+def test_the_benchmark_measures_the_one_call_through_simulate():
+    """lcp_basal.bench.compiled's newton-loop rows and targets (a smoke test: no timing is
+    asserted; the quick run: the virtual machine on two cases at N = 200, a few seconds)."""
+    pytest.importorskip("numba", reason="numba is not installed: chunks need compiled kernels")
+    from lcp_basal.bench import compiled
+    rows = compiled.newton_loop_rows(quick=True, repeats=1)
+    assert {(r["case"], r["kernel"], r["route"]) for r in rows} == {
+        ("trento", "vm", "chunked"), ("columbia", "vm", "chunked")}
+    assert all(r["ok"] and np.isfinite(r["cost"]) and r["N"] == 200 for r in rows)
+    t = compiled.newton_targets(rows)
+    assert [x["target"].split("(")[1].split(",")[0] for x in t] == ["one_call=vm"] * 2
+    assert all(x["pair"] == "moving_grid/casadi_newton" for x in t)
