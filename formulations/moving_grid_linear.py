@@ -545,6 +545,26 @@ class MovingGridLinear(MovingGrid):
         object.__setattr__(new, "data", record)
         return new
 
+    def fixed_chunks(self, scene, solver, session):
+        """A runner of consecutive fixed steps for the time loop
+        (:class:`lcp_basal.stepping.FixedSteps`): with the lean OSQP route, OSQP's call per
+        step and the rest of the step in one compiled call
+        (:class:`~lcp_basal_formulations._lagged_chunks.LaggedChunks`; the same numbers to the
+        bit), or None where the steps go one by one: the numpy reference (``kernel =
+        "python"``), ``chunked = False``, a solver other than ``osqp`` itself with its
+        workspace reuse, or a subclass that changes how a step is posed, read, checked or
+        hinted (its methods must see every step)."""
+        from lcp_basal.solvers.osqp_ import OSQP
+        own = all(getattr(type(self), m) is getattr(MovingGridLinear, m)
+                  for m in ("pose", "read", "advance", "warm_start", "_thickness_guess",
+                            "_checks", "_check_lag", "_violation"))
+        if not (self.chunked and own and type(solver) is OSQP and solver.reuse):
+            return None
+        if self._kernels() is None:
+            return None
+        from lcp_basal_formulations import _lagged_chunks
+        return _lagged_chunks.make(self, scene, solver, session)
+
     # -- the validity check -----------------------------------------------------------------
     def _checks(self, record: LagRecord) -> bool:
         """Whether this step is checked: not with ``ignore``, and with ``warn`` only until the

@@ -67,7 +67,7 @@ from ..problems import LCP, MLCP, QP, LinearMCP, qp_view
 from ..solution import new_solution
 from .base import Solution, Solver, Status
 
-__all__ = ["OSQP", "quiet_stdout"]
+__all__ = ["OSQP", "quiet_stdout", "lean_send", "leave_pending", "take_pending", "PENDING"]
 
 #: OSQP workspaces kept per session, by structure key (least recently used dropped first).
 _WORKSPACES_MAX = 16
@@ -449,12 +449,19 @@ class OSQP(Solver):
         # a session serves its own solver's settings; another instance's get their own key
         # (hashing a frozen dataclass of 22 fields costs a microsecond per solve)
         key = ("osqp_lean", qp.osqp_pattern) + (() if session.solver is self else (self,))
-        ws = session.store.get(key)
+        store = session.store
+        if PENDING in store:
+            # OSQP's answer to this very QP, solved on this workspace by a chunk of steps that
+            # left the rest of the step to the per-step path (take_pending)
+            answer = take_pending(session, key, qp)
+            if answer is not None:
+                return _lean_solution(*answer)
+        ws = store.get(key)
         try:
             with _quiet(session):
                 if ws is None:
                     ws = self._lean_setup(qp)
-                    session.store[key] = ws
+                    store[key] = ws
                     how = "setup"
                 else:
                     how = self._lean_update(ws, qp)
@@ -484,21 +491,10 @@ class OSQP(Solver):
                     y = np.array(sol.y, dtype=float)
             t2 = clock()
         except Exception as exc:  # noqa: BLE001 - as in the generic route
-            return Solution(z=np.full(qp.n, np.nan), status=Status.FAILED,
-                            message=f"OSQP raised {type(exc).__name__}: {exc}",
-                            setup_time=clock() - t0)
-        backend = info.status
-        status, message = _STATUS.get(backend, (Status.FAILED, f"OSQP status {backend!r}"))
-        if status is Status.SOLVED:
-            message = f"OSQP solved ({how}, lean route)"
-        else:
-            x = np.where(np.isfinite(x), x, np.nan)
-        # (new_solution: the Solution without the frozen dataclass's per-field __init__)
-        return new_solution(x, status, message, int(info.iter), t1 - t0, t2 - t1, None,
-                            {"y": y, "backend_status": backend, "workspace": how,
-                             "polish_status": int(info.status_polish),
-                             "osqp_setup_time": float(info.setup_time),
-                             "osqp_solve_time": float(info.solve_time)}, None)
+            return _lean_failure(exc, qp.n, clock() - t0)
+        return _lean_solution(x, y, info.status, int(info.iter), int(info.status_polish),
+                              float(info.setup_time), float(info.solve_time), how, t1 - t0,
+                              t2 - t1)
 
     def _lean_setup(self, qp) -> dict:
         osqp = _osqp()
@@ -517,31 +513,96 @@ class OSQP(Solver):
 
     @staticmethod
     def _lean_update(ws, qp) -> str:
-        """Update the workspace ``ws`` to ``qp``'s data; returns what was updated.
-
-        What changed is found by comparing the data's bytes with the last ones sent (equal
-        bytes, equal numbers; a -0.0 for a 0.0 only costs an update): a bound vector that did
-        not change is not sent (``None``: OSQP keeps its own, already scaled), nor are matrix
-        values. In a run, the array comparisons and the clipping of both bounds cost 1.6
-        gtsv floors a step at N = 200, the bytes 0.3."""
-        ext, big = ws["ext"], ws["inf"]
-        Pb, Ab = qp.osqp_Px.tobytes(), qp.osqp_Ax.tobytes()
-        newP, newA = Pb != ws["Pb"], Ab != ws["Ab"]
-        lb, ub = qp.l.tobytes(), qp.u.tobytes()
-        newl, newu = lb != ws["lb"], ub != ws["ub"]
-        if ext is None:  # pragma: no cover - the public API
+        """Update the workspace ``ws`` to ``qp``'s data (:func:`lean_send`); returns what was
+        updated."""
+        if ws["ext"] is None:  # pragma: no cover - the public API
+            Pb, Ab = qp.osqp_Px.tobytes(), qp.osqp_Ax.tobytes()
             upd = {"q": qp.q, "l": qp.l, "u": qp.u}
-            if newP:
+            if Pb != ws["Pb"]:
                 upd["Px"] = qp.osqp_Px
-            if newA:
+            if Ab != ws["Ab"]:
                 upd["Ax"] = qp.osqp_Ax
             ws["solver"].update(**upd)
-        else:
-            # as OSQP.update: infinite bounds clipped to OSQP_INFTY
-            ext.update_data_vec(q=qp.q, l=np.maximum(qp.l, -big) if newl else None,
-                                u=np.minimum(qp.u, big) if newu else None)
-            if newP or newA:
-                ext.update_data_mat(P_x=qp.osqp_Px if newP else None, P_i=None,
-                                    A_x=qp.osqp_Ax if newA else None, A_i=None)
-        ws["Pb"], ws["Ab"], ws["lb"], ws["ub"] = Pb, Ab, lb, ub
-        return "update matrices" if newP or newA else "update vectors"
+            ws["Pb"], ws["Ab"], ws["lb"], ws["ub"] = Pb, Ab, qp.l.tobytes(), qp.u.tobytes()
+            return "update matrices" if "Px" in upd or "Ax" in upd else "update vectors"
+        return lean_send(ws, qp.q, qp.l, qp.u, qp.osqp_Px, qp.osqp_Ax)
+
+
+def lean_send(ws, q, l, u, Px, Ax, l_clipped=None, u_clipped=None) -> str:
+    """Send a lean QP's data to the workspace ``ws`` (its extension object); returns what was
+    updated (``"update vectors"`` or ``"update matrices"``). The one sending code of the lean
+    route, for a step (:meth:`OSQP._lean_update`) and for a chunk of the lagged moving grid's
+    steps (:mod:`lcp_basal_formulations._lagged_chunks`), so that both leave OSQP's workspace
+    in the same state.
+
+    What changed is found by comparing the data's bytes with the last ones sent (equal bytes,
+    equal numbers; a -0.0 for a 0.0 only costs an update): a bound vector that did not change
+    is not sent (``None``: OSQP keeps its own, already scaled), nor are matrix values. Infinite
+    bounds are clipped to ``OSQP_INFTY``, as ``OSQP.update`` does (``l_clipped``,
+    ``u_clipped``: the caller's clipped copies, the same numbers as ``np.maximum(l, -inf)``
+    and ``np.minimum(u, inf)``). In a run, the array comparisons and the clipping of both
+    bounds cost 1.6 gtsv floors a step at N = 200, the bytes 0.3."""
+    ext = ws["ext"]
+    Pb, Ab = Px.tobytes(), Ax.tobytes()
+    newP, newA = Pb != ws["Pb"], Ab != ws["Ab"]
+    lb, ub = l.tobytes(), u.tobytes()
+    newl, newu = lb != ws["lb"], ub != ws["ub"]
+    if newl:
+        l_send = np.maximum(l, -ws["inf"]) if l_clipped is None else l_clipped
+    if newu:
+        u_send = np.minimum(u, ws["inf"]) if u_clipped is None else u_clipped
+    ext.update_data_vec(q=q, l=l_send if newl else None, u=u_send if newu else None)
+    if newP or newA:
+        ext.update_data_mat(P_x=Px if newP else None, P_i=None, A_x=Ax if newA else None,
+                            A_i=None)
+    ws["Pb"], ws["Ab"], ws["lb"], ws["ub"] = Pb, Ab, lb, ub
+    return "update matrices" if newP or newA else "update vectors"
+
+
+#: ``session.store`` key of an answer a chunk of steps left for the per-step path (one at most)
+PENDING = "osqp_lean_pending"
+
+
+def leave_pending(session, key, q, l, u, Px, Ax, answer) -> None:
+    """Leave OSQP's ``answer`` to a lean QP with the data ``q, l, u, Px, Ax`` (solved on the
+    workspace ``session.store[key]`` by a chunk of steps: ``lcp_basal_formulations.
+    _lagged_chunks``) for the per-step path, which then takes the same step: its solve of a QP
+    with these very bytes returns this answer instead of solving it a second time on a
+    workspace that has already moved past it (the per-step route solves each step's QP once;
+    so does the chunked one). ``answer`` is the argument tuple of :func:`_lean_solution`. Only
+    the next lean solve of the session can take it (any lean solve removes it), and a session's
+    discard forgets it."""
+    session.store[PENDING] = (key, (q.tobytes(), l.tobytes(), u.tobytes(), Px.tobytes(),
+                                    Ax.tobytes()), answer)
+
+
+def take_pending(session, key, qp):
+    """The answer :func:`leave_pending` left, when ``qp`` is that QP on that workspace (the
+    same bytes), else None; removes it either way."""
+    left = session.store.pop(PENDING, None)
+    if left is None or left[0] != key:
+        return None
+    data = (qp.q.tobytes(), qp.l.tobytes(), qp.u.tobytes(), qp.osqp_Px.tobytes(),
+            qp.osqp_Ax.tobytes())
+    return left[2] if left[1] == data else None
+
+
+def _lean_solution(x, y, backend, iters, polish, setup, solve, how, t_setup, t_solve):
+    """The lean route's Solution of OSQP's answer ``x, y`` (status ``backend``)."""
+    status, message = _STATUS.get(backend, (Status.FAILED, f"OSQP status {backend!r}"))
+    if status is Status.SOLVED:
+        message = f"OSQP solved ({how}, lean route)"
+    else:
+        x = np.where(np.isfinite(x), x, np.nan)
+    # (new_solution: the Solution without the frozen dataclass's per-field __init__)
+    return new_solution(x, status, message, iters, t_setup, t_solve, None,
+                        {"y": y, "backend_status": backend, "workspace": how,
+                         "polish_status": polish, "osqp_setup_time": setup,
+                         "osqp_solve_time": solve}, None)
+
+
+def _lean_failure(exc, n, t_setup):
+    """The Solution of a lean solve that raised (OSQP refuses data it cannot take: a
+    failure of this solve, not a crash)."""
+    return Solution(z=np.full(n, np.nan), status=Status.FAILED,
+                    message=f"OSQP raised {type(exc).__name__}: {exc}", setup_time=t_setup)
