@@ -405,9 +405,9 @@ class LaggedChunks:
         modes, stats = np.zeros(n, dtype=np.int8), np.zeros(n, dtype=np.int8)
         session = self.session
         ws = session.store.get(self.key)
-        if ws is None or ws["ext"] is None or not ws["fresh"]:
-            # the per-step path sets the workspace up (or an osqp layout without the
-            # extension's fresh solution arrays: every step goes that way)
+        if ws is not None and (ws["ext"] is None or not ws["fresh"]):
+            # an osqp layout without the extension's fresh solution arrays: every step goes the
+            # per-step way
             return StepBlock(rows[:0], ints[:0], modes[:0], MODES, stats[:0], STATUSES, None,
                              None, False, REASONS[_NO_WORKSPACE])
         if self.constant:
@@ -425,11 +425,11 @@ class LaggedChunks:
         U[0] = state.u
         Y[0] = state.y
         lag[0] = record.h_ref
-        F[2] = ws["inf"]
+        F[2] = ws["inf"] if ws is not None else math.inf
         F[3] = 1.0 if form._checks(record) else 0.0
         self.hint[:] = 0.0
         osqp_ = self.osqp
-        send, ext = osqp_.lean_send, ws["ext"]
+        send, ext = osqp_.lean_send, None if ws is None else ws["ext"]
         Bq, Bl, Bu, Blc, Buc, BPx, Ax = self.Bq, self.Bl, self.Bu, self.Blc, self.Buc, \
             self.BPx, self.Ax
         nxt = self.ns.next
@@ -442,6 +442,9 @@ class LaggedChunks:
         solved = 0
         with osqp_._quiet(session):
             i, code = nxt(-1, n, j0, 0.0, 0.0, 0.0, 0.0, 0.0, *args)
+            if code == POSED and ws is None:
+                # the per-step path sets the run's workspace up (steps at rest before are kept)
+                code = _NO_WORKSPACE
             while code == POSED:
                 # the lean route's update and solve (OSQP._lean_solve), on the run's workspace
                 ta = clock()
