@@ -44,6 +44,14 @@ before (:mod:`lcp_basal.bench.floor`):
   two steps at the arrest) are included. The quick run measures ``"vm"`` only (no compiling),
   on two of the cases (trento, columbia).
   :func:`newton_targets` makes the target rows (the median over the cases and the worst).
+* ``osqp-loop`` (issue 15's OSQP target): ``moving_grid_linear`` + ``osqp`` (the lean route)
+  through the public :func:`lcp_basal.simulate` on the five cases at ``N = 200``, chunked
+  (the default: the loop hands :mod:`lcp_basal_formulations._lagged_chunks` consecutive fixed
+  steps, OSQP solving each step's QP) and per step (``chunked=False``), the routes alternated
+  within each repeat so both see the same load. The marginal cost of a step is ``(W_T -
+  W_{T/2})`` over the steps between ``T/2`` and ``T`` (the start from rest and OSQP's set-up
+  are in both runs); :func:`osqp_targets` makes the target rows from the chunked route (the
+  median over the cases and the worst).
 
 The first row (``section = "compile"``) says how long obtaining the compiled kernels took in
 this process and whether numba's on-disk cache served them. :func:`run` returns the rows
@@ -61,7 +69,8 @@ import time
 import numpy as np
 
 __all__ = ["run", "loop_rows", "target", "exact_rows", "breakdown_rows", "batch_rows", "compile_row",
-           "newton_loop_rows", "newton_targets", "QUICK_SIZES", "SIZES"]
+           "newton_loop_rows", "newton_targets", "osqp_loop_rows", "osqp_targets",
+           "QUICK_SIZES", "SIZES"]
 
 SIZES = (200, 1000, 10_000, 100_000)
 QUICK_SIZES = (200, 1000)
@@ -263,6 +272,72 @@ def newton_targets(rows) -> list[dict]:
     return out
 
 
+def osqp_loop_rows(quick: bool = False, progress=None, repeats: int | None = None) -> list[dict]:
+    """The ``osqp-loop`` rows: the marginal cost of a step of moving_grid_linear + osqp
+    through the public loop, chunked and per step (module docstring)."""
+    from .cases import cases
+    from .floor import measure_floor
+    import lcp_basal
+    repeats = (2 if quick else 5) if repeats is None else repeats
+    rows = []
+    # (the quick cases are too short for a difference of two wall times: the full ones, each
+    # run a fraction of a second)
+    for case in cases(False):
+        scene, dt, t_end = case.get_scene(), case.dt0, case.t_end
+        half = dt * round(0.5 * t_end / dt)
+
+        def wall(t, chunked):
+            gc.collect()
+            t0 = time.perf_counter()
+            res = lcp_basal.simulate(scene, "moving_grid_linear", "osqp", cells=200, dt=dt,
+                                     t_end=t, save_times=tuple(s for s in case.times if s <= t),
+                                     formulation_options={"chunked": chunked}, progress=False,
+                                     throw=False)
+            return time.perf_counter() - t0, res
+
+        costs = {True: [], False: []}
+        out = {}
+        for chunked in (True, False):
+            wall(t_end, chunked)   # the kernels loaded, the grid constants of N cached
+        for _ in range(repeats):
+            for chunked in (True, False):
+                fl = measure_floor(200, repeats=15).median
+                wh, rh = wall(half, chunked)
+                wn, res = wall(t_end, chunked)
+                n = res.status.size - rh.status.size
+                costs[chunked].append((wn - wh) / max(n, 1) / fl)
+                out[chunked] = (res, fl)
+        for chunked in (True, False):
+            res, fl = out[chunked]
+            solved = np.asarray(res.solves) > 0
+            c = costs[chunked]
+            rows.append({"section": "osqp-loop", "case": case.key, "kernel": "numba",
+                         "route": "chunked" if chunked else "per-step", "N": 200, "K": 1,
+                         "steps": res.status.size, "floor_us": fl * 1e6,
+                         "cost": float(np.median(c)), "cost_min": float(np.min(c)),
+                         "cost_max": float(np.max(c)), "solve": math.nan,
+                         "evaluations": float(np.mean(res.iterations[solved])),
+                         "kernel_only": math.nan, "whole_call": math.nan,
+                         "ok": bool(res.success),
+                         "note": "" if res.success else res.message[:160]})
+            _say(progress, rows[-1])
+    return rows
+
+
+def osqp_targets(rows) -> list[dict]:
+    """Issue 15's OSQP target from the ``osqp-loop`` rows: <= 20 floors a step at N = 200
+    through the public loop, chunked: the median over the cases and the worst case, in the
+    layout of :func:`lcp_basal.bench.tables.targets`."""
+    vals = [r["cost"] for r in rows if r.get("section") == "osqp-loop"
+            and r.get("route") == "chunked" and math.isfinite(r["cost"])]
+    if not vals:
+        return []
+    return [{"target": f"OSQP route <= 20x floor per step at N = 200 (moving_grid_linear, "
+                       f"through simulate, chunked; {what})", "pair": "moving_grid_linear/osqp",
+             "value": v, "met": v <= 20}
+            for what, v in (("median of the cases", float(np.median(vals))),
+                            ("worst case", max(vals)))]
+
 def _row(section, case, rec, kernel) -> dict:
     return {"section": section, "case": case, "kernel": kernel, "route": "per-step",
             "N": rec.N, "K": 1,
@@ -332,7 +407,7 @@ def run(quick: bool = False, progress=None) -> list[dict]:
     """All the rows of this section."""
     first = compile_row()
     return ([first] + loop_rows(quick, progress) + newton_loop_rows(quick, progress)
-            + exact_rows(quick, progress) + breakdown_rows(quick) + batch_rows(quick, progress))
+            + osqp_loop_rows(quick, progress) + exact_rows(quick, progress) + breakdown_rows(quick) + batch_rows(quick, progress))
 
 
 def _say(progress, row):

@@ -232,6 +232,11 @@ def run(out="lcp-basal-bench", quick: bool = False, progress=None, *, cases=None
         summary["targets"].insert(1, target(compiled_rows))
         # issue 15's casadi_newton targets through the public loop (the one call, chunked)
         summary["targets"][3:3] = newton_targets(compiled_rows)
+        # issue 15's OSQP target through the public loop (the lagged chunks)
+        from .compiled import osqp_targets
+        at = next((i + 1 for i, t in enumerate(summary["targets"])
+                   if t["target"].startswith("OSQP route")), len(summary["targets"]))
+        summary["targets"][at:at] = osqp_targets(compiled_rows)
     # files
     all_recs = recs + sc_recs
     tables.write_csv(out / "runs.csv", [r.row() for r in all_recs])
