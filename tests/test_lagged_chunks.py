@@ -294,3 +294,18 @@ def test_a_left_answer_serves_only_the_same_qp_once():
     osqp_.leave_pending(session, key, qp.q, qp.l, qp.u, qp.osqp_Px, qp.osqp_Ax, answer)
     session.discard()
     assert osqp_.take_pending(session, key, qp) is None                # a discard forgets it
+
+
+def test_the_benchmark_measures_both_routes_through_simulate():
+    """lcp_basal.bench.compiled's osqp-loop rows and target (a smoke test: no timing is
+    asserted, only that every case ran both routes and the rows carry what the README
+    reports)."""
+    from lcp_basal.bench import compiled
+    rows = compiled.osqp_loop_rows(quick=True, repeats=1)
+    assert {r["case"] for r in rows} == {"similarity", "series", "stop", "trento", "columbia"}
+    for case in {r["case"] for r in rows}:
+        assert sorted(r["route"] for r in rows if r["case"] == case) == ["chunked", "per-step"]
+    assert all(r["ok"] and r["N"] == 200 and r["evaluations"] > 0 for r in rows)
+    targets = compiled.osqp_targets(rows)
+    assert [t["pair"] for t in targets] == ["moving_grid_linear/osqp"] * 2
+    assert all(np.isfinite(t["value"]) for t in targets)
