@@ -69,7 +69,12 @@ STATUSES = ("?", "?", "solved", "none")
 # the float settings of a run (F) and the per-step QP quantities (Q), by index
 F_TOL, F_TWO, F_BIG, F_CHECK, F_REVERSE, F_LAG_MAX, F_RATIO_MAX = range(7)
 Q_P, Q_QE, Q_QD, Q_LO, Q_UP, Q_R, Q_G0, Q_G1, Q_GMAX, Q_TV = range(10)
-# the run's LagRecord (h_ref) and the step's state scalars (moving_grid's CHUNK_STATE)
+#: the packed buffer ``W`` of :func:`_next`: name -> slice
+W_SLICES = {"C": slice(0, 7), "F": slice(7, 14), "st": slice(14, 21), "lag": slice(21, 22),
+            "cur": slice(22, 23), "Q": slice(23, 33), "Bq": slice(33, 35), "Bl": slice(35, 38),
+            "Bu": slice(38, 41), "Blc": slice(41, 44), "Buc": slice(44, 47),
+            "BPx": slice(47, 50), "hint": slice(50, 52)}
+W_SIZE = 52
 _I_DETA, _I_HN, _I_DT, _I_VISC = mk.I_DETA, mk.I_HN, mk.I_DT, mk.I_VISC
 _I_GP, _I_GMC, _I_ELL, _I_U, _I_HARR = mk.I_GP, mk.I_GMC, mk.I_ELL, mk.I_U, mk.I_HARR
 
@@ -214,26 +219,37 @@ def _read(P, K, vn, X, S, Q, Ck, F, xe, xd, y0, y1, y2, eta, un, yn, st, lag, ro
     return 0, mode
 
 
-def _next(i, n, j0, xe, xd, y0, y1, y2, Ck, F, tts, gps, times, st, lag, U, Y, cur, K, eta,
-          P, X, cp, S, Q, Bq, Bl, Bu, Blc, Buc, BPx, rows, modes, stats, hint):
+def _next(i, n, j0, xe, xd, y0, y1, y2, W, tts, gps, times, UY, K, eta, P, WK, rows, MS):
     """Read the answer ``(xe, xd), (y0, y1, y2)`` to the step ``i`` posed last (``i < 0``: none),
     then take the steps at rest that are not driven (``Formulation.advance``) and pose the next
     step: returns ``(i, code)``, the step the chunk stands at and :data:`POSED` (its QP in
-    ``Q``, ``B*``) or why it stops there (:data:`DONE` with ``i = n``). ``U, Y``: two profile
-    buffers, ``cur[0]`` the one holding the state's; ``st``: the state's scalars
-    (``moving_grid``'s ``CHUNK_STATE``); ``lag[0]``: the run's ``h_ref``; records per step in
-    ``rows`` (the StepBuffer row), ``modes``, ``stats``; ``hint``: ``MovingGrid.warm_start``'s
-    hint after the last step that solved."""
+    ``Q``, ``B*``) or why it stops there (:data:`DONE` with ``i = n``).
+
+    The buffers come packed (a call costs about 0.1 us per array argument, a fifth of what
+    the step's work does): ``W`` holds the scene's constants ``Ck`` (moving_grid's
+    ``BATCH_CONSTANTS``), the settings ``F``, the state's scalars ``st`` (moving_grid's
+    ``CHUNK_STATE``), the run's ``h_ref``, which of the two profile buffers holds the
+    state's, the QP's numbers ``Q`` and OSQP vectors ``B*``, and ``MovingGrid.warm_start``'s
+    hint after the last step that solved (the layout of :data:`W_SLICES`); ``UY``: the two
+    profile buffers ``u`` and then the two ``y``; ``WK``: ``v0, v1``, the condensation's
+    scratch and the forward sweep's; records per step in ``rows`` (the StepBuffer row) and
+    ``MS`` (modes, statuses)."""
+    Ck, F, st, lag, cur = W[0:7], W[7:14], W[14:21], W[21:22], W[22:23]
+    Q, Bq, Bl, Bu = W[23:33], W[33:35], W[35:38], W[38:41]
+    Blc, Buc, BPx, hint = W[41:44], W[44:47], W[47:50], W[50:52]
+    U, Y = UY[0:2], UY[2:4]
+    X, cp, S = WK[0:2], WK[2], WK[3:6]
+    modes, stats = MS[0], MS[1]
     N = U.shape[1] - 1
     if i >= 0:
-        c = cur[0]
+        c = int(cur[0])
         hn = st[0]
         vn = U[c, :N]
         code, mode = _read(P, K, vn, X, S, Q, Ck, F, xe, xd, y0, y1, y2, eta, U[1 - c],
                            Y[1 - c], st, lag, rows[i])
         if code != 0:
             return i, code
-        cur[0] = 1 - c
+        cur[0] = 1.0 - c
         rows[i, 0] = times[j0 + i]
         modes[i], stats[i] = mode, 2
         h = st[0]
@@ -264,7 +280,7 @@ def _next(i, n, j0, xe, xd, y0, y1, y2, Ck, F, tts, gps, times, st, lag, U, Y, c
             modes[i], stats[i] = 5, 3
             i += 1
             continue
-        c = cur[0]
+        c = int(cur[0])
         code = _pose(Ck, N, dt, hn, st[1], st[2], tt, g, U[c, :N], P, K, X, cp, F, Q, Bq, Bl,
                      Bu, Blc, Buc, BPx)
         return i, code
@@ -273,23 +289,21 @@ def _next(i, n, j0, xe, xd, y0, y1, y2, Ck, F, tts, gps, times, st, lag, U, Y, c
 
 def _warm(ns):
     N = 8
-    Ck = np.array((0.5, 0.6, 0.5, 0.001, 0.0, math.nan, 0.001))
-    F = np.array((1e-6, 2.0, 1e30, 1.0, 1e-9, 0.25, 1.0))
-    U, Y = np.zeros((2, N + 1)), np.zeros((2, N + 1))
-    U[0, :N] = 0.1
-    Y[0] = np.linspace(0.0, 0.01, N + 1)
+    W = np.zeros(W_SIZE)
+    W[W_SLICES["C"]] = (0.5, 0.6, 0.5, 0.001, 0.0, math.nan, 0.001)
+    W[W_SLICES["F"]] = (1e-6, 2.0, 1e30, 1.0, 1e-9, 0.25, 1.0)
+    W[W_SLICES["st"]] = (0.01, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
+    W[W_SLICES["lag"]] = 0.01
+    UY = np.zeros((4, N + 1))
+    UY[0, :N] = 0.1
+    UY[2] = np.linspace(0.0, 0.01, N + 1)
     eta = np.linspace(0.0, 1.0, N + 1)
-    eta.flags.writeable = False
+    eta.flags.writeable = False   # moving_grid's nodes and grid constants are read-only
     K = np.ones((4, N))
     K.flags.writeable = False
-    rows = np.empty((3, 12))
-    modes, stats = np.empty(3, dtype=np.int8), np.empty(3, dtype=np.int8)
-    st = np.array((0.01, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0))
-    args = (Ck, F, np.array((0.7,)), np.array((9.8,)), np.array((0.0, 0.01, 0.02, 0.03)), st,
-            np.array((0.01,)), U, Y, np.zeros(1, dtype=np.int64), K, eta, np.zeros(mk.NP),
-            np.empty((2, N)), np.empty(N), np.empty((3, N)), np.empty(10), np.empty(2),
-            np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), rows, modes,
-            stats, np.zeros(2))
+    args = (W, np.array((0.7,)), np.array((9.8,)), np.array((0.0, 0.01, 0.02, 0.03)), UY, K,
+            eta, np.zeros(mk.NP), np.empty((6, N)), np.empty((3, 12)),
+            np.zeros((2, 3), dtype=np.int8))
     i, code = ns.next(-1, 3, 1, 0.0, 0.0, 0.0, 0.0, 0.0, *args)
     ns.next(i, 3, 1, 0.01, 0.0, 0.0, 0.0, 0.0, *args)
 
@@ -364,24 +378,24 @@ class LaggedChunks:
             (() if session.solver is solver else (solver,))
         H = scene.H
         # MovingGrid.pose's numbers of the scene (moving_grid's BATCH_CONSTANTS)
-        self.C = np.array((scene.tan_phi_c, scene.tan_phi_e, scene.grains.chi, scene.grains.D,
-                           scene.wall_coefficient, math.nan if H is None else H,
-                           min(scene.grains.D, H or math.inf)))
-        self.F = np.array((solver.tol, 2.0, math.nan, 0.0, REVERSE_FLOW, LAG_ERROR_MAX,
-                           VISCOUS_RATIO_MAX))
+        self.W = W = np.zeros(W_SIZE)
+        for name, where in W_SLICES.items():
+            setattr(self, name, W[where])   # views: what the kernel and OSQP read and write
+        # MovingGrid.pose's numbers of the scene (moving_grid's BATCH_CONSTANTS)
+        self.C[:] = (scene.tan_phi_c, scene.tan_phi_e, scene.grains.chi, scene.grains.D,
+                     scene.wall_coefficient, math.nan if H is None else H,
+                     min(scene.grains.D, H or math.inf))
+        self.F[:] = (solver.tol, 2.0, math.nan, 0.0, REVERSE_FLOW, LAG_ERROR_MAX,
+                     VISCOUS_RATIO_MAX)
         self.constant = len(scene.protocol.schedule) == 1
         if self.constant:
             self.tts = np.array((scene.tan_theta(0.0),))
             self.gps = np.array((scene.g_perp(0.0),))
         self.Kg, self.eta = _kernel_grid(N), _nodes(N)
-        self.U, self.Y = np.empty((2, N + 1)), np.empty((2, N + 1))
-        self.cur = np.zeros(1, dtype=np.int64)
-        self.P, self.X, self.cp, self.S = np.zeros(mk.NP), np.empty((2, N)), np.empty(N), \
-            np.empty((3, N))
-        self.Q, self.Bq = np.empty(10), np.empty(2)
-        self.Bl, self.Bu, self.Blc, self.Buc, self.BPx = (np.empty(3) for _ in range(5))
+        self.UY = np.empty((4, N + 1))
+        self.U, self.Y = self.UY[0:2], self.UY[2:4]
+        self.P, self.WK = np.zeros(mk.NP), np.empty((6, N))
         self.Ax = _A_CSC_DATA
-        self.st, self.lag, self.hint = np.empty(7), np.empty(1), np.zeros(2)
         self._last = None
 
     def take(self, state: State, times, j0: int, j1: int):
@@ -402,7 +416,8 @@ class LaggedChunks:
         form, scene, n = self.form, self.scene, j1 - j0
         rows = np.empty((n, 12))
         ints = np.zeros((n, 2), dtype=np.int64)
-        modes, stats = np.zeros(n, dtype=np.int8), np.zeros(n, dtype=np.int8)
+        MS = np.zeros((2, n), dtype=np.int8)
+        modes, stats = MS[0], MS[1]
         session = self.session
         ws = session.store.get(self.key)
         if ws is not None and (ws["ext"] is None or not ws["fresh"]):
@@ -433,9 +448,7 @@ class LaggedChunks:
         Bq, Bl, Bu, Blc, Buc, BPx, Ax = self.Bq, self.Bl, self.Bu, self.Blc, self.Buc, \
             self.BPx, self.Ax
         nxt = self.ns.next
-        args = (self.C, F, tts, gps, times, st, lag, U, Y, cur, self.Kg, self.eta, self.P,
-                self.X, self.cp, self.S, self.Q, Bq, Bl, Bu, Blc, Buc, BPx, rows, modes, stats,
-                self.hint)
+        args = (self.W, tts, gps, times, self.UY, self.Kg, self.eta, self.P, self.WK, rows, MS)
         iters = ints[:, 0]
         clock = time.perf_counter
         before = None   # the state before the step the verdict rejects
