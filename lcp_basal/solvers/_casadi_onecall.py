@@ -10,12 +10,22 @@ at most ``K`` iterations of the semismooth Newton method of
 same ``Phi``, the same element ``diag(Da) + diag(Db) F'`` of the generalized Jacobian, the kink
 element ``1 - 1/sqrt(2)``):
 
+* ``F'`` is the Jacobian the problem states when it has one (``F_jac_p(z, p) -> (F, F')``
+  for symbols, traced with ``F`` so that the two share their nodes: the moving grid's step,
+  ``jacobian="auto"``), else CasADi's AD of ``F``. At N = 200 the moving grid's stated
+  ``F'`` costs about 3 900 instructions where the AD made 10 500 (the momentum rows depend
+  on ``h`` through both rates ``e`` and ``d``: two dense columns, each a forward sweep
+  through the whole ``F``); the answers agree to round-off (``tests/test_casadi_onecall.py``);
 * the direction solves ``J d = -Phi`` by a block elimination written in SX when ``J`` is a
   tridiagonal block bordered by ``m <= 4`` rows and columns (the moving grid's momentum rows
-  and its rates): a Thomas sweep with ``m + 1`` right-hand sides, an ``m x m`` Schur
-  complement, a back-substitution -- ``O(N)`` operations (about 19 000 instructions with the
-  Jacobian at N = 200) where CasADi's symbolic sparse QR of the same ``J`` makes 380 000; any
-  other pattern takes CasADi's ``solve``;
+  and its rates): a Thomas sweep with one right-hand side per border column and ``-Phi``, an
+  ``m x m`` Schur complement, a back-substitution -- ``O(N)`` operations where CasADi's
+  symbolic sparse QR of the same ``J`` makes 380 000; a border column that is the negation of
+  another in the block's rows (the moving grid's ``d`` of its ``e``: only ``e - d`` enters
+  the momentum rows) is not swept, its solution is the negation (to the bit: IEEE negation
+  commutes with the sweep); any other pattern takes CasADi's ``solve``. With the stated
+  ``F'`` an iteration (``Phi``, ``J``, the direction, the full step) has 18 700 instructions
+  at N = 200 (25 600 with AD), plus 5 900 for ``psi`` at a trial point;
 * an Armijo search on ``psi = 1/2 ||Phi||^2``: the full step first, and only when it is
   refused (a switch of the generated code) the lengths ``1/2, ..., 2^-(L-1)``, the longest
   that decreases enough winning, or none (the iterate stays);
@@ -48,6 +58,15 @@ conversion); ``compile="cached"`` loads a library the cache already holds and ot
 the virtual machine, never compiling (on 174 steps of three scenes at N = 200 the two gave
 bit-identical answers). Nothing here is module state: the loaded Function and its buffers
 live in the caller's session store.
+
+Chunks of fixed steps
+---------------------
+The moving grid's time loop can take consecutive fixed steps without a Python object per step
+(:mod:`lcp_basal_formulations._moving_grid_newton`, through ``MovingGrid.fixed_chunks``): it
+gets this Function from the solver's session (``CasadiNewton.one_call_function``), stages its
+inputs in the same buffers and, for the compiled library, calls it from numba at the address
+:class:`_Direct` exposes (``addresses``), so a whole chunk is one compiled call; the answers
+are the per-step route's to the bit.
 """
 
 from __future__ import annotations

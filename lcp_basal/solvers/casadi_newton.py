@@ -82,11 +82,14 @@ With ``one_call`` other than ``"off"`` a :class:`~lcp_basal.problems.ParametricM
 solved by one call of a CasADi Function holding the whole iteration (FB merit, Armijo search
 over halved steps, the moving grid's bordered tridiagonal Jacobian eliminated in SX): compiled C
 (``"jit"``, ``"auto"``; ``"cached"`` only loads a library the disk cache holds) or CasADi's
-virtual machine (:mod:`lcp_basal.solvers._casadi_onecall`); its answer is kept when the
-problem's verdict residual meets ``tol``, and otherwise this module's iteration runs from the
-usual start. At N = 200 the compiled call costs 35-48 us (about 8 gtsv floors), the virtual
-machine's 150-190 us, against 2-4 ms for the iteration below (``benchmarks/README.md``, issue
-15). It is not the default: compiling costs 6-15 s per grid size and structure; a
+virtual machine (:mod:`lcp_basal.solvers._casadi_onecall`), with the Jacobian the problem
+states when it states one (``one_call_jacobian``; the moving grid does); its answer is kept
+when the problem's verdict residual meets ``tol``, and otherwise this module's iteration runs
+from the usual start. At N = 200 the compiled call costs about 6.5 gtsv floors (8 with AD of
+``F``), the virtual machine's about 31 (40), against 2-4 ms for the iteration below; on the
+moving grid's fixed steps the time loop takes runs of steps in one compiled call
+(:mod:`lcp_basal_formulations._moving_grid_newton`), 1-6 floors a step through ``simulate``
+(``benchmarks/README.md``, issue 15). It is not the default: compiling costs 6-15 s per grid size and structure; a
 ParametricMCP without the bordered tridiagonal pattern gets CasADi's symbolic dense solve,
 whose code grows as n^3; and this module's session contract (a trace per structure in
 ``session.store["casadi_functions"]``, reused with warm starts) is what callers rely on.
