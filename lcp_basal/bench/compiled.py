@@ -49,8 +49,8 @@ before (:mod:`lcp_basal.bench.floor`):
   (the default: the loop hands :mod:`lcp_basal_formulations._lagged_chunks` consecutive fixed
   steps, OSQP solving each step's QP) and per step (``chunked=False``), the routes alternated
   within each repeat so both see the same load. The marginal cost of a step is ``(W_T -
-  W_{T/2})`` over the steps between ``T/2`` and ``T`` (the start from rest and OSQP's set-up
-  are in both runs); :func:`osqp_targets` makes the target rows from the chunked route (the
+  W_{T/2})`` over the steps between ``T/2`` and ``T`` posed to the solver (the start from rest
+  and OSQP's set-up are in both runs; the stop case's steps at rest are timed, not counted); :func:`osqp_targets` makes the target rows from the chunked route (the
   median over the cases and the worst).
 
 The first row (``section = "compile"``) says how long obtaining the compiled kernels took in
@@ -304,7 +304,9 @@ def osqp_loop_rows(quick: bool = False, progress=None, repeats: int | None = Non
                 fl = measure_floor(200, repeats=15).median
                 wh, rh = wall(half, chunked)
                 wn, res = wall(t_end, chunked)
-                n = res.status.size - rh.status.size
+                # per step posed to the solver (the stop case's steps at rest, a fifth of its
+                # second half, are cheaper: their time is counted, not their number)
+                n = int(np.count_nonzero(np.asarray(res.solves)[rh.status.size:] > 0))
                 costs[chunked].append((wn - wh) / max(n, 1) / fl)
                 out[chunked] = (res, fl)
         for chunked in (True, False):
