@@ -16,6 +16,14 @@ of a step (``time.process_time`` from ``pose`` to ``read``, median over the step
 solver) over a gtsv floor timed the same way (the least of 7 batches), with the load average
 before and after; the medians over the repeats (:func:`osqp_route`).
 
+``python benchmarks/issue15_costs.py --osqp-loop [--repeats R]`` measures the OSQP route
+through the public ``simulate``, chunked (the default: ``formulations/_lagged_chunks.py``) and
+per step, alternately, on the five cases at N = 200 (:func:`lcp_basal.bench.compiled.
+osqp_loop_rows`, the marginal cost of a step; about 15 s a repeat), with the load average, and
+issue 15's target from it (:func:`lcp_basal.bench.compiled.osqp_targets`). (The ``--osqp``
+measurement times steps from ``pose`` to ``read`` in an instrumented formulation, which sees
+every step: the per-step route.)
+
 Run: ``python benchmarks/issue15_costs.py [--out DIR]`` (about 5 minutes). Prints one line per
 run and a markdown table of the medians over the benchmark's five cases (``default`` dt, N =
 200; the OSQP route also at N = 50, 1000, 10^4 on ``columbia``). The one-call runs are preceded
@@ -187,6 +195,25 @@ def exact():
             break
 
 
+def osqp_loop(repeats: int = 3):
+    """The OSQP route through ``simulate``, chunked and per step (module docstring)."""
+    import os
+    from lcp_basal.bench.compiled import osqp_loop_rows, osqp_targets
+    load0 = os.getloadavg()[0]
+    rows = osqp_loop_rows(repeats=repeats)
+    load1 = os.getloadavg()[0]
+    print(f"load average {load0:.2f} -> {load1:.2f}")
+    print("| case | chunked (range) | per-step (range) | OSQP iterations |\n|---|---|---|---|")
+    for case in dict.fromkeys(r["case"] for r in rows):
+        c, p = (next(r for r in rows if r["case"] == case and r["route"] == k)
+                for k in ("chunked", "per-step"))
+        print(f"| {case} | {c['cost']:.1f} ({c['cost_min']:.1f}-{c['cost_max']:.1f}) | "
+              f"{p['cost']:.1f} ({p['cost_min']:.1f}-{p['cost_max']:.1f}) | "
+              f"{c['evaluations']:.1f} |")
+    for t in osqp_targets(rows):
+        print(f"{t['target']}: {t['value']:.1f} ({'met' if t['met'] else 'missed'})")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="lcp-basal-issue15")
@@ -194,12 +221,17 @@ if __name__ == "__main__":
                     help="only the exact pair's breakdown and loop cost (about a minute)")
     ap.add_argument("--osqp", action="store_true",
                     help="only the OSQP route, wall and CPU floors (about 10 s a repeat)")
-    ap.add_argument("--repeats", type=int, default=3, help="repeats of --osqp")
+    ap.add_argument("--osqp-loop", action="store_true",
+                    help="only the OSQP route through simulate, chunked and per step "
+                         "(about 15 s a repeat)")
+    ap.add_argument("--repeats", type=int, default=3, help="repeats of --osqp, --osqp-loop")
     a = ap.parse_args()
     if a.exact:
         exact()
     elif a.osqp:
         osqp_route(a.repeats)
+    elif a.osqp_loop:
+        osqp_loop(a.repeats)
     else:
         Path(a.out).mkdir(parents=True, exist_ok=True)
         main(Path(a.out))
