@@ -124,8 +124,12 @@ the QP as dense 2 x 2 data valid by construction (no scipy.sparse, no re-checks)
 fixed OSQP pattern and its KKT residuals in closed form, compiled
 (:class:`MovingGridLinearStep`); ``read`` makes the state in one compiled pass
 (:func:`~lcp_basal_formulations._lagged_kernel.profile`). With the lean OSQP route
-(:mod:`lcp_basal.solvers.osqp_`) the whole step is 19.5-25 wall-clock floors under a shared
-machine's load (about 18 expected on a quiet one; ``benchmarks/README.md``, issue 15).
+(:mod:`lcp_basal.solvers.osqp_`) a step taken this way is 19.5-25 wall-clock floors under a
+shared machine's load. With fixed steps the time loop takes runs of consecutive steps in chunks
+(``chunked = True``, the default, with ``osqp``: :meth:`fixed_chunks`,
+:mod:`lcp_basal_formulations._lagged_chunks`): OSQP's update and solve per step on the run's
+workspace, and the rest of the step in one compiled call, the same numbers to the bit; a step
+then costs about 4-8 floors through ``simulate`` (``benchmarks/README.md``, issue 15).
 """
 
 from __future__ import annotations
@@ -408,6 +412,9 @@ class MovingGridLinear(MovingGrid):
         :class:`~lcp_basal.errors.ConvergenceError`, or nothing (the check is then skipped).
         A step whose QP is not convex (``k < 0``) counts as a violation too; it is taken fully
         implicitly (by ``start_solver``) whatever this setting, except ``"raise"``.
+    cells, kernel, chunked
+        As :class:`~lcp_basal_formulations.moving_grid.MovingGrid`'s; ``chunked`` applies to
+        the lean ``osqp`` route here (:meth:`fixed_chunks`).
     """
 
     name = "moving_grid_linear"

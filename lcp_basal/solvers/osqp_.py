@@ -46,6 +46,17 @@ derivatives, 40 of the 70 us of a 2-variable solve. Infinite bounds are clipped 
 ``OSQP_INFTY`` here, as ``update`` does. If the extension object is missing (another osqp
 version), the public ``update``/``solve`` are used. ``moving_grid_linear``'s step is such a QP:
 the route measures about 5-6 gtsv floors per solve at N = 200 (``benchmarks/README.md``).
+
+``moving_grid_linear``'s chunks of fixed steps (``lcp_basal_formulations._lagged_chunks``) call
+the same workspace from their own loop, through :func:`lean_send` and the extension's
+``solve``. A step a chunk solved but cannot finish (a reversed lagged profile, a step the lag
+check flags, a residual the verdict rejects, an OSQP status other than solved) is taken by the
+per-step path from the same state; OSQP's workspace has by then moved past that step's
+solve, so the chunk leaves OSQP's answer in the session (:func:`leave_pending`), and the next
+lean solve of a QP with the same bytes on that workspace returns it (:func:`take_pending`)
+instead of solving the QP a second time from a different warm start: each step's QP is solved
+once, from the state the per-step route would solve it from, and the core judges the answer as
+always.
 """
 
 from __future__ import annotations
