@@ -452,6 +452,7 @@ class LaggedChunks:
         iters = ints[:, 0]
         clock = time.perf_counter
         before = None   # the state before the step the verdict rejects
+        raised = None   # what OSQP raised
         solved = 0
         with osqp_._quiet(session):
             i, code = nxt(-1, n, j0, 0.0, 0.0, 0.0, 0.0, 0.0, *args)
@@ -461,11 +462,17 @@ class LaggedChunks:
             while code == POSED:
                 # the lean route's update and solve (OSQP._lean_solve), on the run's workspace
                 ta = clock()
-                how = send(ws, Bq, Bl, Bu, BPx, Ax, Blc, Buc)
-                tb = clock()
-                ext.solve()
-                info, sol = ext.info, ext.solution
-                x, y = sol.x, sol.y
+                try:
+                    how = send(ws, Bq, Bl, Bu, BPx, Ax, Blc, Buc)
+                    tb = clock()
+                    ext.solve()
+                    info, sol = ext.info, ext.solution
+                    x, y = sol.x, sol.y
+                except Exception as exc:  # noqa: BLE001 - OSQP refused the data: the per-step
+                    # path reports it as its lean route does (a failed solve)
+                    raised = exc
+                    code = _OSQP_STATUS
+                    break
                 tc = clock()
                 backend = info.status
                 if backend != "solved":
@@ -481,7 +488,9 @@ class LaggedChunks:
                 if code in AFTER_SOLVE:
                     break
                 solved += 1
-        if code == _OSQP_STATUS or code in AFTER_SOLVE:
+        if raised is not None:
+            osqp_.leave_pending(session, self.key, Bq, Bl, Bu, BPx, Ax, raised)
+        elif code == _OSQP_STATUS or code in AFTER_SOLVE:
             # the per-step path takes this step with the answer OSQP gave here
             osqp_.leave_pending(session, self.key, Bq, Bl, Bu, BPx, Ax, (
                 x, y, backend, int(info.iter), int(info.status_polish),

@@ -309,3 +309,29 @@ def test_the_benchmark_measures_both_routes_through_simulate():
     targets = compiled.osqp_targets(rows)
     assert [t["pair"] for t in targets] == ["moving_grid_linear/osqp"] * 2
     assert all(np.isfinite(t["value"]) for t in targets)
+
+
+def test_what_osqp_raises_in_a_chunk_fails_the_step_as_on_the_per_step_route(monkeypatch):
+    """OSQP refusing the data mid-chunk (an exception from the extension's update): the
+    per-step path takes that step and fails it with the same message as the lean route."""
+    from lcp_basal.solvers import osqp_
+    send = osqp_.lean_send
+    calls = []
+
+    def refusing(ws, *a, **k):
+        calls.append(1)
+        if len(calls) == 30:
+            raise ValueError("refused for the test")
+        return send(ws, *a, **k)
+
+    monkeypatch.setattr(osqp_, "lean_send", refusing)
+    outs = []
+    for chunked in (False, True):
+        calls.clear()
+        with pytest.raises(ConvergenceError) as ei:
+            lcp_basal.simulate("columbia-decelerating", "moving_grid_linear", "osqp", cells=32,
+                               progress=False, formulation_options={"chunked": chunked})
+        outs.append(ei.value)
+    assert "refused for the test" in str(outs[1]) and str(outs[0]) == str(outs[1])
+    assert outs[0].diagnostics == outs[1].diagnostics
+    assert_same(outs[0].partial, outs[1].partial)

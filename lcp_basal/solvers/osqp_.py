@@ -465,6 +465,8 @@ class OSQP(Solver):
             # OSQP's answer to this very QP, solved on this workspace by a chunk of steps that
             # left the rest of the step to the per-step path (take_pending)
             answer = take_pending(session, key, qp)
+            if isinstance(answer, Exception):
+                return _lean_failure(answer, qp.n, 0.0)
             if answer is not None:
                 return _lean_solution(*answer)
         ws = store.get(key)
@@ -580,7 +582,8 @@ def leave_pending(session, key, q, l, u, Px, Ax, answer) -> None:
     _lagged_chunks``) for the per-step path, which then takes the same step: its solve of a QP
     with these very bytes returns this answer instead of solving it a second time on a
     workspace that has already moved past it (the per-step route solves each step's QP once;
-    so does the chunked one). ``answer`` is the argument tuple of :func:`_lean_solution`. Only
+    so does the chunked one). ``answer`` is the argument tuple of :func:`_lean_solution`, or
+    the exception OSQP raised (the solve then fails as the lean route's does). Only
     the next lean solve of the session can take it (any lean solve removes it), and a session's
     discard forgets it."""
     session.store[PENDING] = (key, (q.tobytes(), l.tobytes(), u.tobytes(), Px.tobytes(),
