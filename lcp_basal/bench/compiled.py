@@ -50,8 +50,9 @@ before (:mod:`lcp_basal.bench.floor`):
   steps, OSQP solving each step's QP) and per step (``chunked=False``), the routes alternated
   within each repeat so both see the same load. The marginal cost of a step is ``(W_T -
   W_{T/2})`` over the steps between ``T/2`` and ``T`` posed to the solver (the start from rest
-  and OSQP's set-up are in both runs; the stop case's steps at rest are timed, not counted); :func:`osqp_targets` makes the target rows from the chunked route (the
-  median over the cases and the worst).
+  and OSQP's set-up are in both runs; the stop case's steps at rest are timed, not counted);
+  :func:`osqp_targets` makes the target rows from the chunked route (the median over the
+  cases and the worst).
 
 The first row (``section = "compile"``) says how long obtaining the compiled kernels took in
 this process and whether numba's on-disk cache served them. :func:`run` returns the rows
@@ -409,7 +410,8 @@ def run(quick: bool = False, progress=None) -> list[dict]:
     """All the rows of this section."""
     first = compile_row()
     return ([first] + loop_rows(quick, progress) + newton_loop_rows(quick, progress)
-            + osqp_loop_rows(quick, progress) + exact_rows(quick, progress) + breakdown_rows(quick) + batch_rows(quick, progress))
+            + osqp_loop_rows(quick, progress) + exact_rows(quick, progress)
+            + breakdown_rows(quick) + batch_rows(quick, progress))
 
 
 def _say(progress, row):
