@@ -40,7 +40,7 @@ import inspect
 import math
 import time
 from pathlib import Path
-from types import SimpleNamespace
+from types import MappingProxyType, SimpleNamespace
 
 import numpy as np
 
@@ -70,10 +70,11 @@ STATUSES = ("?", "?", "solved", "none")
 F_TOL, F_TWO, F_BIG, F_CHECK, F_REVERSE, F_LAG_MAX, F_RATIO_MAX = range(7)
 Q_P, Q_QE, Q_QD, Q_LO, Q_UP, Q_R, Q_G0, Q_G1, Q_GMAX, Q_TV = range(10)
 #: the packed buffer ``W`` of :func:`_next`: name -> slice
-W_SLICES = {"C": slice(0, 7), "F": slice(7, 14), "st": slice(14, 21), "lag": slice(21, 22),
-            "cur": slice(22, 23), "Q": slice(23, 33), "Bq": slice(33, 35), "Bl": slice(35, 38),
-            "Bu": slice(38, 41), "Blc": slice(41, 44), "Buc": slice(44, 47),
-            "BPx": slice(47, 50), "hint": slice(50, 52)}
+W_SLICES = MappingProxyType({
+    "C": slice(0, 7), "F": slice(7, 14), "st": slice(14, 21), "lag": slice(21, 22),
+    "cur": slice(22, 23), "Q": slice(23, 33), "Bq": slice(33, 35), "Bl": slice(35, 38),
+    "Bu": slice(38, 41), "Blc": slice(41, 44), "Buc": slice(44, 47), "BPx": slice(47, 50),
+    "hint": slice(50, 52)})
 W_SIZE = 52
 _I_DETA, _I_HN, _I_DT, _I_VISC = mk.I_DETA, mk.I_HN, mk.I_DT, mk.I_VISC
 _I_GP, _I_GMC, _I_ELL, _I_U, _I_HARR = mk.I_GP, mk.I_GMC, mk.I_ELL, mk.I_U, mk.I_HARR
