@@ -378,7 +378,7 @@ class LaggedChunks:
         self.key = ("osqp_lean", MovingGridLinearStep.osqp_pattern) + \
             (() if session.solver is solver else (solver,))
         H = scene.H
-        # MovingGrid.pose's numbers of the scene (moving_grid's BATCH_CONSTANTS)
+        # the kernel's packed buffer (W_SLICES)
         self.W = W = np.zeros(W_SIZE)
         for name, where in W_SLICES.items():
             setattr(self, name, W[where])   # views: what the kernel and OSQP read and write
