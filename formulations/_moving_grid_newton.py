@@ -190,7 +190,6 @@ def chunk(Ck, tts, gps, times, j0, j1, st, ua, ya, ub, yb, Kg, eta, P, S, z0, p,
     p, lb, ub_, stop`` and writes ``z, count``), checked and read (module docstring). Returns
     ``(steps taken, reason, swapped)`` as :func:`_moving_grid_kernel.chunk` (``swapped``: the
     last state is in ``ub, yb``)."""
-    N = ua.size - 1
     swapped = False
     tpe = Ck[1]
     const = tts.size == 1

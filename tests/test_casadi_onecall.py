@@ -285,7 +285,6 @@ def test_a_one_call_above_tol_leaves_the_step_to_the_python_iteration(chunk_spy)
 
 def test_one_call_chunks_are_offered_only_for_the_one_call_settings():
     pytest.importorskip("numba", reason="numba is not installed: chunks need compiled kernels")
-    from lcp_basal.solvers.base import Session  # noqa: F401 - the solvers' own sessions
     from lcp_basal_formulations._moving_grid_newton import NewtonChunks
     sc = lcp_basal.get_scene("columbia-decelerating")
     form = MovingGrid(cells=N)

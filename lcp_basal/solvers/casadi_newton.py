@@ -89,8 +89,8 @@ from the usual start. At N = 200 the compiled call costs about 6.5 gtsv floors (
 ``F``), the virtual machine's about 31 (40), against 2-4 ms for the iteration below; on the
 moving grid's fixed steps the time loop takes runs of steps in one compiled call
 (:mod:`lcp_basal_formulations._moving_grid_newton`), 1-6 floors a step through ``simulate``
-(``benchmarks/README.md``, issue 15). It is not the default: compiling costs 6-15 s per grid size and structure; a
-ParametricMCP without the bordered tridiagonal pattern gets CasADi's symbolic dense solve,
+(``benchmarks/README.md``, issue 15). It is not the default: compiling costs 6-15 s per
+grid size and structure; a ParametricMCP without the bordered tridiagonal pattern gets CasADi's symbolic dense solve,
 whose code grows as n^3; and this module's session contract (a trace per structure in
 ``session.store["casadi_functions"]``, reused with warm starts) is what callers rely on.
 """
