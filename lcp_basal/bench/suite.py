@@ -27,7 +27,8 @@ drift over the run says how much the machine's load moved); then the files:
                        qpsolvers) on Siconos, Murty and random instances
                        (:mod:`lcp_basal.bench.generic`): per run, and per solver
 ``compiled.csv``       the compiled exact route against the numpy reference (cost per
-                       step, N = 200 to 1e5, breakdown) and simulate_batch per column-step
+                       step, N = 200 to 1e5, breakdown), simulate_batch per column-step,
+                       and the chunked one-call Newton and OSQP routes through simulate
                        (:mod:`lcp_basal.bench.compiled`, issue 15)
 ``units.csv``          the run's independent units (:mod:`lcp_basal.bench.units`): what
                        each ran, in which worker process, its wall and CPU times
