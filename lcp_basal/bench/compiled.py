@@ -37,11 +37,13 @@ before (:mod:`lcp_basal.bench.floor`):
   its one call (``one_call`` ``"jit"`` where a C compiler is found, and ``"vm"``) through the
   public :func:`lcp_basal.simulate`, chunked (the default: the loop hands the runner of
   :mod:`lcp_basal_formulations._moving_grid_newton` consecutive fixed steps), on the five
-  cases at ``N = 200``. The marginal cost of a step is ``(W_T - W_{T/2})`` over the steps
-  between ``T/2`` and ``T`` (each run builds -- or loads from the disk cache -- its one-call
-  Function per structure, a fixed cost of the run that a one-step run would not pay for the
-  layer's structure); steps the one call leaves to the Python iteration (the stop case's
-  two steps at the arrest) are included. The quick run measures ``"vm"`` only (no compiling),
+  cases at ``N = 200``. The marginal cost of a step is ``(C_T - C_{T/2})`` over the steps
+  between ``T/2`` and ``T``, in CPU time over a gtsv floor in CPU time (``cost``; the
+  wall-clock variant ``cost_wall``, noisier on a shared machine; a difference of two long
+  runs because each run builds -- or loads from the disk cache -- its one-call Function per
+  structure, a fixed cost of the run that a one-step run would not pay for the layer's
+  structure); steps the one call leaves to the Python iteration (the stop case's two steps at
+  the arrest) are included. The quick run measures ``"vm"`` only (no compiling),
   on two of the cases (trento, columbia).
   :func:`newton_targets` makes the target rows (the median over the cases and the worst).
 * ``osqp-loop`` (issue 15's OSQP target): ``moving_grid_linear`` + ``osqp`` (the lean route)
@@ -202,10 +204,27 @@ def target(rows) -> dict:
             "met": v <= 4}
 
 
+def _cpu_floor(N: int) -> float:
+    """A gtsv solve of size ``N`` in CPU seconds (``time.process_time``): the least of 7
+    batches of 200 (as ``benchmarks/issue15_costs.py``'s)."""
+    from scipy.linalg import lapack
+    from .floor import _system
+    dl, d, du, b = _system(N)
+    best = math.inf
+    for _ in range(7):
+        c0 = time.process_time()
+        for _ in range(200):
+            lapack.dgtsv(dl, d, du, b)
+        best = min(best, (time.process_time() - c0) / 200)
+    return best
+
+
 def newton_loop_rows(quick: bool = False, progress=None, repeats: int | None = None,
                      modes=None) -> list[dict]:
     """The ``newton-loop`` rows: the marginal cost of a chunked step of moving_grid +
-    casadi_newton's one call through the public loop (module docstring)."""
+    casadi_newton's one call through the public loop (module docstring): ``cost`` in CPU time
+    over a gtsv floor timed the same way (the shared machine's load hardly moves it),
+    ``cost_wall`` in wall-clock time over the wall-clock floor."""
     from lcp_basal.solvers._casadi_onecall import compiler
     from .cases import cases
     from .floor import measure_floor
@@ -213,7 +232,7 @@ def newton_loop_rows(quick: bool = False, progress=None, repeats: int | None = N
     repeats = (2 if quick else 3) if repeats is None else repeats
     if modes is None:
         modes = ("vm",) if quick else (("jit",) if compiler() else ()) + ("vm",)
-    # (the quick cases are too short for a difference of two wall times: 10 steps; the quick
+    # (the quick cases are too short for a difference of two run times: 10 steps; the quick
     # run takes two of the full cases instead)
     case_list = [c for c in cases(False) if not quick or c.key in ("trento", "columbia")]
     rows = []
@@ -221,31 +240,33 @@ def newton_loop_rows(quick: bool = False, progress=None, repeats: int | None = N
         for case in case_list:
             scene, dt, t_end = case.get_scene(), case.dt0, case.t_end
 
-            def wall(t):
+            def run(t):
                 gc.collect()
-                t0 = time.perf_counter()
+                c0, w0 = time.process_time(), time.perf_counter()
                 res = lcp_basal.simulate(scene, "moving_grid", "casadi_newton", cells=200,
                                          dt=dt, t_end=t,
                                          save_times=tuple(s for s in case.times if s <= t),
                                          solver_options={"one_call": mode}, progress=False,
                                          throw=False)
-                return time.perf_counter() - t0, res
+                return time.process_time() - c0, time.perf_counter() - w0, res
 
-            wall(t_end)   # compiled (or loaded), the chunk kernels loaded
+            run(t_end)   # compiled (or loaded), the chunk kernels loaded
             half = dt * round(0.5 * t_end / dt)
-            costs, fls = [], []
+            cpu, wall, fls = [], [], []
             for _ in range(repeats):
-                fls.append(measure_floor(200, repeats=15).median)
-                wh, rh = wall(half)
-                wn, res = wall(t_end)
-                n = res.status.size - rh.status.size
-                costs.append((wn - wh) / max(n, 1) / fls[-1])
+                fc, fw = _cpu_floor(200), measure_floor(200, repeats=15).median
+                fls.append(fw)
+                ch, wh, rh = run(half)
+                cn, wn, res = run(t_end)
+                n = max(res.status.size - rh.status.size, 1)
+                cpu.append((cn - ch) / n / fc)
+                wall.append((wn - wh) / n / fw)
             solved = np.asarray(res.solves) > 0
             rows.append({"section": "newton-loop", "case": case.key, "kernel": mode,
                          "route": "chunked", "N": 200, "K": 1, "steps": res.status.size,
-                         "floor_us": fls[-1] * 1e6, "cost": float(np.median(costs)),
-                         "cost_min": float(np.min(costs)), "cost_max": float(np.max(costs)),
-                         "solve": math.nan,
+                         "floor_us": fls[-1] * 1e6, "cost": float(np.median(cpu)),
+                         "cost_min": float(np.min(cpu)), "cost_max": float(np.max(cpu)),
+                         "cost_wall": float(np.median(wall)), "solve": math.nan,
                          "evaluations": float(np.mean(res.iterations[solved])),
                          "kernel_only": math.nan, "whole_call": math.nan,
                          "ok": bool(res.success),
