@@ -52,7 +52,8 @@ before (:mod:`lcp_basal.bench.floor`):
   steps, OSQP solving each step's QP) and per step (``chunked=False``), the routes alternated
   within each repeat so both see the same load. The marginal cost of a step is ``(W_T -
   W_{T/2})`` over the steps between ``T/2`` and ``T`` posed to the solver (the start from rest
-  and OSQP's set-up are in both runs; the stop case's steps at rest are timed, not counted);
+  and OSQP's set-up are in both runs; the stop case's steps at rest are timed, not counted),
+  in CPU time over a gtsv floor in CPU time (``cost``) and in wall-clock time (``cost_wall``);
   :func:`osqp_targets` makes the target rows from the chunked route (the median over the
   cases and the worst).
 
@@ -296,50 +297,53 @@ def newton_targets(rows) -> list[dict]:
 
 def osqp_loop_rows(quick: bool = False, progress=None, repeats: int | None = None) -> list[dict]:
     """The ``osqp-loop`` rows: the marginal cost of a step of moving_grid_linear + osqp
-    through the public loop, chunked and per step (module docstring)."""
+    through the public loop, chunked and per step (module docstring): ``cost`` in CPU time
+    over a gtsv floor timed the same way (the shared machine's load hardly moves it),
+    ``cost_wall`` in wall-clock time over the wall-clock floor."""
     from .cases import cases
     from .floor import measure_floor
     import lcp_basal
     repeats = (2 if quick else 5) if repeats is None else repeats
     rows = []
-    # (the quick cases are too short for a difference of two wall times: the full ones, each
+    # (the quick cases are too short for a difference of two run times: the full ones, each
     # run a fraction of a second)
     for case in cases(False):
         scene, dt, t_end = case.get_scene(), case.dt0, case.t_end
         half = dt * round(0.5 * t_end / dt)
 
-        def wall(t, chunked):
+        def run(t, chunked):
             gc.collect()
-            t0 = time.perf_counter()
+            c0, w0 = time.process_time(), time.perf_counter()
             res = lcp_basal.simulate(scene, "moving_grid_linear", "osqp", cells=200, dt=dt,
                                      t_end=t, save_times=tuple(s for s in case.times if s <= t),
                                      formulation_options={"chunked": chunked}, progress=False,
                                      throw=False)
-            return time.perf_counter() - t0, res
+            return time.process_time() - c0, time.perf_counter() - w0, res
 
-        costs = {True: [], False: []}
-        out = {}
+        cpu, wall, out = {True: [], False: []}, {True: [], False: []}, {}
         for chunked in (True, False):
-            wall(t_end, chunked)   # the kernels loaded, the grid constants of N cached
+            run(t_end, chunked)   # the kernels loaded, the grid constants of N cached
         for _ in range(repeats):
             for chunked in (True, False):
-                fl = measure_floor(200, repeats=15).median
-                wh, rh = wall(half, chunked)
-                wn, res = wall(t_end, chunked)
+                fc, fw = _cpu_floor(200), measure_floor(200, repeats=15).median
+                ch, wh, rh = run(half, chunked)
+                cn, wn, res = run(t_end, chunked)
                 # per step posed to the solver (the stop case's steps at rest, a fifth of its
                 # second half, are cheaper: their time is counted, not their number)
-                n = int(np.count_nonzero(np.asarray(res.solves)[rh.status.size:] > 0))
-                costs[chunked].append((wn - wh) / max(n, 1) / fl)
-                out[chunked] = (res, fl)
+                n = max(int(np.count_nonzero(np.asarray(res.solves)[rh.status.size:] > 0)), 1)
+                cpu[chunked].append((cn - ch) / n / fc)
+                wall[chunked].append((wn - wh) / n / fw)
+                out[chunked] = (res, fw)
         for chunked in (True, False):
-            res, fl = out[chunked]
+            res, fw = out[chunked]
             solved = np.asarray(res.solves) > 0
-            c = costs[chunked]
+            c = cpu[chunked]
             rows.append({"section": "osqp-loop", "case": case.key, "kernel": "numba",
                          "route": "chunked" if chunked else "per-step", "N": 200, "K": 1,
-                         "steps": res.status.size, "floor_us": fl * 1e6,
+                         "steps": res.status.size, "floor_us": fw * 1e6,
                          "cost": float(np.median(c)), "cost_min": float(np.min(c)),
-                         "cost_max": float(np.max(c)), "solve": math.nan,
+                         "cost_max": float(np.max(c)),
+                         "cost_wall": float(np.median(wall[chunked])), "solve": math.nan,
                          "evaluations": float(np.mean(res.iterations[solved])),
                          "kernel_only": math.nan, "whole_call": math.nan,
                          "ok": bool(res.success),
