@@ -19,7 +19,8 @@ before and after; the medians over the repeats (:func:`osqp_route`).
 ``python benchmarks/issue15_costs.py --osqp-loop [--repeats R]`` measures the OSQP route
 through the public ``simulate``, chunked (the default: ``formulations/_lagged_chunks.py``) and
 per step, alternately, on the five cases at N = 200 (:func:`lcp_basal.bench.compiled.
-osqp_loop_rows`, the marginal cost of a step; about 15 s a repeat), with the load average, and
+osqp_loop_rows`, the marginal cost of a step in CPU and in wall-clock floors; about 3 s a
+repeat), with the load average, and
 issue 15's target from it (:func:`lcp_basal.bench.compiled.osqp_targets`). (The ``--osqp``
 measurement times steps from ``pose`` to ``read`` in an instrumented formulation, which sees
 every step: the per-step route.)
@@ -203,13 +204,14 @@ def osqp_loop(repeats: int = 3):
     rows = osqp_loop_rows(repeats=repeats)
     load1 = os.getloadavg()[0]
     print(f"load average {load0:.2f} -> {load1:.2f}")
-    print("| case | chunked (range) | per-step (range) | OSQP iterations |\n|---|---|---|---|")
+    print("| case | chunked, CPU (range) | per-step, CPU (range) | chunked, wall | per-step, "
+          "wall | OSQP iterations |\n|---|---|---|---|---|---|")
     for case in dict.fromkeys(r["case"] for r in rows):
         c, p = (next(r for r in rows if r["case"] == case and r["route"] == k)
                 for k in ("chunked", "per-step"))
         print(f"| {case} | {c['cost']:.1f} ({c['cost_min']:.1f}-{c['cost_max']:.1f}) | "
               f"{p['cost']:.1f} ({p['cost_min']:.1f}-{p['cost_max']:.1f}) | "
-              f"{c['evaluations']:.1f} |")
+              f"{c['cost_wall']:.1f} | {p['cost_wall']:.1f} | {c['evaluations']:.1f} |")
     for t in osqp_targets(rows):
         print(f"{t['target']}: {t['value']:.1f} ({'met' if t['met'] else 'missed'})")
 
