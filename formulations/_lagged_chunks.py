@@ -35,11 +35,8 @@ records the chunk's wall time over its solved steps as its ``solve_time``, ``set
 
 from __future__ import annotations
 
-import hashlib
-import inspect
 import math
 import time
-from pathlib import Path
 from types import MappingProxyType, SimpleNamespace
 
 import numpy as np
@@ -309,16 +306,6 @@ def _warm(ns):
     ns.next(i, 3, 1, 0.01, 0.0, 0.0, 0.0, 0.0, *args)
 
 
-def _source_hash() -> str:
-    """A hash of the sources these kernels compile (this file and the two kernel files whose
-    functions they call)."""
-    h = hashlib.blake2b(digest_size=16)
-    for mod in (lk, mk):
-        h.update(inspect.getsource(mod).encode())
-    h.update(Path(__file__).read_bytes())
-    return h.hexdigest()
-
-
 def _build(numba):
     from numba.extending import register_jitable
     t0 = time.perf_counter()
@@ -329,24 +316,12 @@ def _build(numba):
     for fn in (lk._condense, lk._kkt, lk._profile, _pose, _implicit_thickness, _read):
         register_jitable(**_compiled.JIT)(fn)
     nxt = numba.njit(**dict(_compiled.JIT, cache=True))(_next)
-    # numba invalidates a cached function when its own file changes, not when a function it
-    # inlines from another file does: a hash of the sources is kept beside the cache, and a
-    # cache made from other sources is dropped before the first call loads it
-    stamp = _source_hash()
-    try:
-        marker = Path(nxt.stats.cache_path) / "_lagged_chunks.sources"
-        if not marker.exists() or marker.read_text() != stamp:
-            nxt._cache.flush()
-        fresh_marker = True
-    except (OSError, AttributeError):  # pragma: no cover - no cache directory
-        fresh_marker = False
+    # the kernels inline the two kernel files' functions: numba's cache of this file alone
+    # would not see an edit of them
+    import sys
+    _compiled.drop_stale_caches([nxt], (lk, mk, sys.modules[__name__]), "_lagged_chunks")
     ns = SimpleNamespace(next=nxt)
     _warm(ns)
-    if fresh_marker:
-        try:
-            marker.write_text(stamp)
-        except OSError:  # pragma: no cover - read-only cache
-            pass
     hits = sum(nxt.stats.cache_hits.values())
     return ns, dict(numba=numba.__version__, seconds=time.perf_counter() - t0, cache=True,
                     cache_hit=bool(hits), cache_path=nxt.stats.cache_path)

@@ -51,9 +51,10 @@ process with ``cache=True`` (numba's on-disk cache: later processes load them), 
 the Python path (``kernel="python"``, or numba absent with ``kernel="auto"``), where the numpy
 reference runs instead. :func:`compile_stats` says how long obtaining them took and whether the
 cache served them. Nothing here keeps state of a problem or a run. (numba invalidates its cache
-by this file's time stamp: a process that imported an older version of the file and compiled
-after it was edited can leave a stale entry; a development-time hazard only, cleared by
-removing ``__pycache__/_moving_grid_kernel.*.nb?``.)
+by this file's time stamp, and a process that imported an older version of the file and
+compiled after it was edited could leave a stale entry: a hash of the source is kept beside the
+cache, and a cache made from another source is dropped before it is loaded,
+:func:`lcp_basal._compiled.drop_stale_caches`.)
 """
 
 from __future__ import annotations
@@ -1322,6 +1323,9 @@ def _build(numba):
     for name in _CALLED:
         register_jitable(**_INLINE)(g[name])
     compiled = {name: numba.njit(**_JIT)(g[name]) for name in _FUNCTIONS}
+    import sys
+    _compiled.drop_stale_caches(list(compiled.values()), (sys.modules[__name__],),
+                                "_moving_grid_kernel")
     ns = SimpleNamespace(**compiled)
     # compile (or load) every kernel now, on a small step, so that the first real step is not
     # slowed and the time is reported

@@ -29,9 +29,9 @@ chunk's wall time over its steps as its ``solve_time`` (``setup_time = 0``).
 
 Compilation: numba, ``cache=True`` (about 3 s the first time, 0.1 s from the cache), on the
 first chunk of a process. The functions of :mod:`._moving_grid_kernel` are inlined here, so
-numba's cache of this file does not see an edit of that one: after such an edit remove
-``__pycache__/_moving_grid_newton.*.nb?`` (a development-time hazard, as the kernel module's
-own note says).
+numba's cache of this file alone would not see an edit of that one: a hash of both sources is
+kept beside the cache and a cache made from other sources is dropped before it is loaded
+(:func:`lcp_basal._compiled.drop_stale_caches`).
 """
 
 from __future__ import annotations
@@ -271,6 +271,11 @@ def _build(numba):
         register_jitable(error_model="numpy")(g[name])
     ns = SimpleNamespace(**{name: numba.njit(**_JIT)(g[name])
                             for name in ("chunk", "before", "after")})
+    # the functions inline the kernel module's: numba's cache of this file alone would not
+    # see an edit of it
+    import sys
+    _compiled.drop_stale_caches([ns.chunk, ns.before, ns.after],
+                                (_k, sys.modules[__name__]), "_moving_grid_newton")
     return ns, dict(numba=numba.__version__, seconds=time.perf_counter() - t0)
 
 

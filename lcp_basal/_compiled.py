@@ -18,12 +18,14 @@ instances are code caches, not state (``tests/test_sessions.py`` lists them as s
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 import threading
 import time
 import warnings
 from types import MappingProxyType
 
-__all__ = ["Kernel", "numba", "JIT", "JIT_NO_ALLOC"]
+__all__ = ["Kernel", "numba", "JIT", "JIT_NO_ALLOC", "drop_stale_caches"]
 
 #: numba options: IEEE division (inf/nan, as numpy, instead of Python's ZeroDivisionError check
 #: on every division)
@@ -152,3 +154,42 @@ class Kernel:
         ``cache_hit`` (loaded from numba's on-disk cache), ``cache_path``, ``numba``
         (version); empty before the first compiled call."""
         return dict(self._stats)
+
+
+def drop_stale_caches(dispatchers, modules, tag: str) -> bool:
+    """Drop numba's on-disk cache of ``dispatchers`` when it was made from other sources of
+    ``modules``; returns whether a stamp could be kept.
+
+    numba invalidates a cached function when its own file changes, not when a function it
+    inlines from another file does (``register_jitable`` bodies of the kernel modules): a
+    function compiled from an old kernel would then load and run silently. A hash of the
+    sources of every module the functions compile is kept beside the cache (``<tag>.sources``
+    in the dispatchers' cache directory); where it differs, each dispatcher's index is flushed
+    before its first call loads it, and the new stamp written (the flush comes first, so a
+    stamp never vouches for a stale cache). Call before the dispatchers' first call.
+
+    Parameters
+    ----------
+    dispatchers : sequence of numba dispatchers
+        Made with ``cache=True`` from functions of one file.
+    modules : sequence of modules
+        Every module whose source the functions compile (their own included).
+    tag : str
+        The stamp's file name (unique per file of dispatchers).
+    """
+    from pathlib import Path
+    h = hashlib.blake2b(digest_size=16)
+    for mod in modules:
+        h.update(inspect.getsource(mod).encode())
+    stamp = h.hexdigest()
+    try:
+        marker = Path(dispatchers[0].stats.cache_path) / f"{tag}.sources"
+        if marker.exists() and marker.read_text() == stamp:
+            return True
+        for d in dispatchers:
+            d._cache.flush()
+        marker.write_text(stamp)
+        return True
+    except (OSError, AttributeError):  # pragma: no cover - no writable cache directory
+        return False
+
