@@ -404,10 +404,8 @@ class LaggedChunks:
         if self.constant:
             tts, gps = self.tts, self.gps
         else:   # at each step's middle, as MovingGrid.pose samples it
-            t = times[j0 - 1:j1]
-            mids = (t[1:] - 0.5 * (t[1:] - t[:-1])).tolist()
-            tts = np.array([scene.tan_theta(x) for x in mids])
-            gps = np.array([scene.g_perp(x) for x in mids])
+            from .moving_grid import step_forcing
+            tts, gps = step_forcing(scene, times, j0, j1)
         record = self._record(state)
         st, F, lag, cur, U, Y = self.st, self.F, self.lag, self.cur, self.U, self.Y
         st[:] = (state.h, state.e, state.d, state.surface_velocity, state.discharge,

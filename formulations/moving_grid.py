@@ -950,6 +950,16 @@ class MovingGrid(Formulation):
         return min(terms) / ref
 
 
+def step_forcing(scene, times, j0: int, j1: int):
+    """``tan(theta)`` and ``g_perp`` [m s-2] of the steps to ``times[j0]``, ...,
+    ``times[j1 - 1]``, each at its step's middle as :meth:`MovingGrid.pose` samples them (for
+    the chunk runners of a protocol that varies in time)."""
+    t = times[j0 - 1:j1]
+    mids = (t[1:] - 0.5 * (t[1:] - t[:-1])).tolist()
+    return (np.array([scene.tan_theta(x) for x in mids]),
+            np.array([scene.g_perp(x) for x in mids]))
+
+
 class _Chunks:
     """Consecutive fixed steps of one run in one compiled call (:func:`_moving_grid_kernel.chunk`:
     pose, ``enumeration``'s compiled search, the core's residual check with the function the
@@ -1001,10 +1011,7 @@ class _Chunks:
         if self.constant:
             tts, gps = self.tts, self.gps
         else:   # at each step's middle, as MovingGrid.pose samples it
-            t = times[j0 - 1:j1]
-            mids = (t[1:] - 0.5 * (t[1:] - t[:-1])).tolist()
-            tts = np.array([scene.tan_theta(x) for x in mids])
-            gps = np.array([scene.g_perp(x) for x in mids])
+            tts, gps = step_forcing(scene, times, j0, j1)
         st = self.st
         st[:] = (state.h, state.e, state.d, state.surface_velocity, state.discharge,
                  state.basal_shear_rate, state.max_shear_rate)
