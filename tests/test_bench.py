@@ -319,3 +319,20 @@ def test_dolan_more_counts_only_the_steps_a_pair_posed():
     rows = {r["pair"]: r for r in profile_table([a, b], {"mid": 1e-6})}
     assert rows["f/A"]["steps"] == 3 and rows["f/A"]["success_rate"] == 100.0
     assert rows["f/B"]["steps"] == 4 and rows["f/B"]["success_rate"] == 75.0
+
+
+def test_a_marginal_cost_that_drowned_in_noise_is_nan_and_meets_no_target():
+    """The chunked routes' rows are differences of two run times: a median <= 0 is noise, not a
+    free step (the quick bench once read -66 floors), and reads NaN; a NaN case makes the
+    targets' median and worst case NaN, so leaving it out cannot meet a target."""
+    from lcp_basal.bench import compiled
+    assert compiled._marginal([3.0, 5.0, 4.0]) == 4.0
+    assert np.isnan(compiled._marginal([-66.0, 1.0, -2.0])) and np.isnan(compiled._marginal([0.0]))
+    rows = [{"section": "osqp-loop", "route": "chunked", "cost": c} for c in (4.0, 5.0)]
+    assert [t["met"] for t in compiled.osqp_targets(rows)] == [True, True]
+    rows.append({"section": "osqp-loop", "route": "chunked", "cost": np.nan})
+    got = compiled.osqp_targets(rows)
+    assert [t["met"] for t in got] == [False, False] and all(np.isnan(t["value"]) for t in got)
+    newton = [{"section": "newton-loop", "kernel": "jit", "cost": c} for c in (4.0, np.nan)]
+    assert [t["met"] for t in compiled.newton_targets(newton)] == [False, False]
+

@@ -398,7 +398,9 @@ def test_the_benchmark_measures_the_one_call_through_simulate():
     rows = compiled.newton_loop_rows(quick=True, repeats=1)
     assert {(r["case"], r["kernel"], r["route"]) for r in rows} == {
         ("trento", "vm", "chunked"), ("columbia", "vm", "chunked")}
-    assert all(r["ok"] and np.isfinite(r["cost"]) and r["N"] == 200 for r in rows)
+    # (one repeat: a cost is positive, or NaN where the load drowned the difference)
+    assert all(r["ok"] and r["N"] == 200 and (np.isnan(r["cost"]) or r["cost"] > 0)
+               for r in rows)
     t = compiled.newton_targets(rows)
     assert [x["target"].split("(")[1].split(",")[0] for x in t] == ["one_call=vm"] * 2
     assert all(x["pair"] == "moving_grid/casadi_newton" for x in t)

@@ -308,7 +308,9 @@ def test_the_benchmark_measures_both_routes_through_simulate():
     assert all(r["ok"] and r["N"] == 200 and r["evaluations"] > 0 for r in rows)
     targets = compiled.osqp_targets(rows)
     assert [t["pair"] for t in targets] == ["moving_grid_linear/osqp"] * 2
-    assert all(np.isfinite(t["value"]) for t in targets)
+    # a single repeat of a short second half may drown in the load: NaN (not resolved), never
+    # a cost <= 0 (lcp_basal.bench.compiled._marginal)
+    assert all(np.isnan(t["value"]) or t["value"] > 0 for t in targets)
 
 
 def test_what_osqp_raises_in_a_chunk_fails_the_step_as_on_the_per_step_route(monkeypatch):

@@ -205,6 +205,23 @@ def target(rows) -> dict:
             "met": v <= 4}
 
 
+def _marginal(values) -> float:
+    """The median of the repeats' marginal costs, or NaN where it is not positive: a step
+    costs something, so a median <= 0 says the difference of two run times drowned in the
+    machine's noise (seen: a wall-clock median of -66 floors from two repeats at load 3),
+    not that the step was free."""
+    m = float(np.median(values))
+    return m if m > 0.0 else math.nan
+
+
+def _median_and_worst(vals):
+    """The targets' two values over the cases: a case whose cost is NaN (not resolved) makes
+    both NaN, so that a target is never met by leaving a case out."""
+    if not all(math.isfinite(v) for v in vals):
+        return math.nan, math.nan
+    return float(np.median(vals)), max(vals)
+
+
 def _cpu_floor(N: int) -> float:
     """A gtsv solve of size ``N`` in CPU seconds (``time.process_time``): the least of 7
     batches of 200 (as ``benchmarks/issue15_costs.py``'s)."""
@@ -265,9 +282,9 @@ def newton_loop_rows(quick: bool = False, progress=None, repeats: int | None = N
             solved = np.asarray(res.solves) > 0
             rows.append({"section": "newton-loop", "case": case.key, "kernel": mode,
                          "route": "chunked", "N": 200, "K": 1, "steps": res.status.size,
-                         "floor_us": fls[-1] * 1e6, "cost": float(np.median(cpu)),
+                         "floor_us": fls[-1] * 1e6, "cost": _marginal(cpu),
                          "cost_min": float(np.min(cpu)), "cost_max": float(np.max(cpu)),
-                         "cost_wall": float(np.median(wall)), "solve": math.nan,
+                         "cost_wall": _marginal(wall), "solve": math.nan,
                          "evaluations": float(np.mean(res.iterations[solved])),
                          "kernel_only": math.nan, "whole_call": math.nan,
                          "ok": bool(res.success),
@@ -284,11 +301,11 @@ def newton_targets(rows) -> list[dict]:
     out = []
     for mode, bound in (("jit", 15), ("vm", 40)):
         vals = [r["cost"] for r in rows if r.get("section") == "newton-loop"
-                and r.get("kernel") == mode and math.isfinite(r["cost"])]
+                and r.get("kernel") == mode]
         if not vals:
             continue
-        for what, v in (("median of the cases", float(np.median(vals))),
-                        ("worst case", max(vals))):
+        median, worst = _median_and_worst(vals)
+        for what, v in (("median of the cases", median), ("worst case", worst)):
             out.append({"target": f"casadi_newton <= {bound}x floor per step at N = 200 "
                                   f"(one_call={mode}, through simulate, chunked; {what})",
                         "pair": "moving_grid/casadi_newton", "value": v, "met": v <= bound})
@@ -341,9 +358,9 @@ def osqp_loop_rows(quick: bool = False, progress=None, repeats: int | None = Non
             rows.append({"section": "osqp-loop", "case": case.key, "kernel": "numba",
                          "route": "chunked" if chunked else "per-step", "N": 200, "K": 1,
                          "steps": res.status.size, "floor_us": fw * 1e6,
-                         "cost": float(np.median(c)), "cost_min": float(np.min(c)),
+                         "cost": _marginal(c), "cost_min": float(np.min(c)),
                          "cost_max": float(np.max(c)),
-                         "cost_wall": float(np.median(wall[chunked])), "solve": math.nan,
+                         "cost_wall": _marginal(wall[chunked]), "solve": math.nan,
                          "evaluations": float(np.mean(res.iterations[solved])),
                          "kernel_only": math.nan, "whole_call": math.nan,
                          "ok": bool(res.success),
@@ -357,14 +374,15 @@ def osqp_targets(rows) -> list[dict]:
     through the public loop, chunked: the median over the cases and the worst case, in the
     layout of :func:`lcp_basal.bench.tables.targets`."""
     vals = [r["cost"] for r in rows if r.get("section") == "osqp-loop"
-            and r.get("route") == "chunked" and math.isfinite(r["cost"])]
+            and r.get("route") == "chunked"]
     if not vals:
         return []
+    median, worst = _median_and_worst(vals)
     return [{"target": f"OSQP route <= 20x floor per step at N = 200 (moving_grid_linear, "
                        f"through simulate, chunked; {what})", "pair": "moving_grid_linear/osqp",
              "value": v, "met": v <= 20}
-            for what, v in (("median of the cases", float(np.median(vals))),
-                            ("worst case", max(vals)))]
+            for what, v in (("median of the cases", median), ("worst case", worst))]
+
 
 def _row(section, case, rec, kernel) -> dict:
     return {"section": section, "case": case, "kernel": kernel, "route": "per-step",
