@@ -16,7 +16,8 @@ before (:mod:`lcp_basal.bench.floor`):
   allocations is not timed in a run that allocates little). The
   ``chunked`` route is the default (the loop hands the compiled kernel runs of consecutive
   steps, :mod:`lcp_basal.stepping`); ``per-step`` is ``MovingGrid(chunked=False)``. On the five
-  benchmark cases at ``N = 200`` (their ``dt0``, ``t_end`` and save times) and on the scaling
+  benchmark cases at ``N = 200`` (their ``dt0``, ``t_end`` and save times; the full cases in
+  the quick run too, about 3 s) and on the scaling
   case (``columbia-decelerating``, ``dt = 5 ms``, every step detrains) from ``N = 200`` to
   ``1e5``. ``whole_call`` is the whole ``n``-step call over ``n``; ``slope`` (the scaling
   rows) the log-log slope of the seconds per step against ``N`` (1: linear).
@@ -124,7 +125,10 @@ def loop_rows(quick: bool = False, progress=None, repeats: int | None = None) ->
     from .floor import measure_floor
     import lcp_basal
     repeats = (2 if quick else 5) if repeats is None else repeats
-    runs = [(c.key, c.get_scene(), 200, c.dt0, c.t_end, c.times) for c in cases(quick)]
+    # the full cases in the quick run too: the quick cases' 20-70 coarse steps leave the
+    # chunk's fixed cost in the marginal (11.5 floors on the quick similarity case, 2-3 on
+    # the full one), and the full cases' 200-700 compiled steps take milliseconds
+    runs = [(c.key, c.get_scene(), 200, c.dt0, c.t_end, c.times) for c in cases(False)]
     for N in QUICK_SIZES if quick else SIZES:
         # (enough steps that the marginal cost is not the noise of a few: at N = 1e5, 12
         # steps gave 3.5-5.8 floors, 30 steps 3.1-3.4)
