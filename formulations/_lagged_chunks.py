@@ -271,10 +271,7 @@ def _next(i, n, j0, xe, xd, y0, y1, y2, W, tts, gps, times, UY, K, eta, P, WK, r
                 return i, START
             # Formulation.advance: the column stays at rest, moved to t_new
             row = rows[i]
-            row[0], row[1], row[2], row[3] = t_new, hn, st[3], st[4]
-            row[4], row[5], row[6], row[7] = st[5], st[6], 0.0, 0.0
-            row[8], row[9], row[10], row[11] = 0.0, 0.0, 0.0, 0.0
-            st[1], st[2] = 0.0, 0.0
+            mk.rest_record(row, st, t_new)
             modes[i], stats[i] = 5, 3
             i += 1
             continue
@@ -318,8 +315,7 @@ def _build(numba):
     nxt = numba.njit(**dict(_compiled.JIT, cache=True))(_next)
     # the kernels inline the two kernel files' functions: numba's cache of this file alone
     # would not see an edit of them
-    import sys
-    _compiled.drop_stale_caches([nxt], (lk, mk, sys.modules[__name__]), "_lagged_chunks")
+    _compiled.drop_stale_caches([nxt], inlined=(lk, mk))
     ns = SimpleNamespace(next=nxt)
     _warm(ns)
     hits = sum(nxt.stats.cache_hits.values())

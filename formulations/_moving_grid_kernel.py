@@ -1097,6 +1097,17 @@ def _batch_block(C, tt, gp, dt, h, e, d, u, Kg, eta, P, rtol, max_secant, roundo
         rel[k] = abs(h[k] - hn) / hn if hint else 0.0
 
 
+def rest_record(row, st, t_new):
+    """The record ``row`` of a step at rest to ``t_new`` (``Formulation.advance``: the column
+    stays at rest, the state ``st`` keeps its profile numbers and its rates become 0): the
+    chunk kernels' common bookkeeping of such a step (this one's, the lagged and the one-call
+    Newton chunks')."""
+    row[0], row[1], row[2], row[3] = t_new, st[0], st[3], st[4]
+    row[4], row[5], row[6], row[7] = st[5], st[6], 0.0, 0.0
+    row[8], row[9], row[10], row[11] = 0.0, 0.0, 0.0, 0.0
+    st[1], st[2] = 0.0, 0.0
+
+
 def _pose(Pk, N, dt, hn, e, d, tt, g, Ck, vmax):
     """``MovingGrid.pose`` of a step from a layer ``hn > 0`` (its ``_thickness_guess``, the
     arrest thickness) and ``MovingGridStep.__init__`` / ``bind``: the step's numbers into
@@ -1210,10 +1221,7 @@ def chunk(Ck, tts, gps, times, j0, j1, st, ua, ya, ub, yb, Kg, eta, P, S, z, out
             if tt > tpe:       # a start from rest: the per-step route takes it
                 return i, C_START, swapped
             # Formulation.advance: the column stays at rest, moved to t_new
-            row[0], row[1], row[2], row[3] = t_new, hn, st[3], st[4]
-            row[4], row[5], row[6], row[7] = st[5], st[6], 0.0, 0.0
-            row[8], row[9], row[10], row[11] = 0.0, 0.0, 0.0, 0.0
-            st[1], st[2] = 0.0, 0.0
+            rest_record(row, st, t_new)
             rec_i[i, 0], rec_i[i, 1] = 0, 0
             rec_m[i], rec_s[i] = 5, 3
             continue
@@ -1296,7 +1304,7 @@ _CALLED = ("_coefficients", "_scalars", "gamma_max", "forward", "back", "shear",
            "reduced", "bypass", "secant", "pack", "thickness", "residuals", "profile",
            "absmax", "forward_many", "back_many", "thickness_many",
            "_residual_tail", "residuals_many", "profile_many", "_pack_rates", "_batch_block",
-           "v0_many", "_pose")
+           "v0_many", "_pose", "rest_record")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1323,9 +1331,7 @@ def _build(numba):
     for name in _CALLED:
         register_jitable(**_INLINE)(g[name])
     compiled = {name: numba.njit(**_JIT)(g[name]) for name in _FUNCTIONS}
-    import sys
-    _compiled.drop_stale_caches(list(compiled.values()), (sys.modules[__name__],),
-                                "_moving_grid_kernel")
+    _compiled.drop_stale_caches(list(compiled.values()))
     ns = SimpleNamespace(**compiled)
     # compile (or load) every kernel now, on a small step, so that the first real step is not
     # slowed and the time is reported

@@ -205,10 +205,7 @@ def chunk(Ck, tts, gps, times, j0, j1, st, ua, ya, ub, yb, Kg, eta, P, S, z0, p,
             if tt > tpe:       # a start from rest: the per-step route takes it
                 return i, C_START, swapped
             # Formulation.advance: the column stays at rest, moved to t_new
-            row[0], row[1], row[2], row[3] = t_new, hn, st[3], st[4]
-            row[4], row[5], row[6], row[7] = st[5], st[6], 0.0, 0.0
-            row[8], row[9], row[10], row[11] = 0.0, 0.0, 0.0, 0.0
-            st[1], st[2] = 0.0, 0.0
+            _k.rest_record(row, st, t_new)
             rec_i[i, 0], rec_i[i, 1] = 0, 0
             rec_m[i] = 5
             continue
@@ -273,9 +270,7 @@ def _build(numba):
                             for name in ("chunk", "before", "after")})
     # the functions inline the kernel module's: numba's cache of this file alone would not
     # see an edit of it
-    import sys
-    _compiled.drop_stale_caches([ns.chunk, ns.before, ns.after],
-                                (_k, sys.modules[__name__]), "_moving_grid_newton")
+    _compiled.drop_stale_caches([ns.chunk, ns.before, ns.after], inlined=(_k,))
     return ns, dict(numba=numba.__version__, seconds=time.perf_counter() - t0)
 
 

@@ -156,34 +156,36 @@ class Kernel:
         return dict(self._stats)
 
 
-def drop_stale_caches(dispatchers, modules, tag: str) -> bool:
-    """Drop numba's on-disk cache of ``dispatchers`` when it was made from other sources of
-    ``modules``; returns whether a stamp could be kept.
+def drop_stale_caches(dispatchers, inlined=()) -> bool:
+    """Drop numba's on-disk cache of ``dispatchers`` when it was made from other sources;
+    returns whether a stamp could be kept.
 
     numba invalidates a cached function when its own file changes, not when a function it
     inlines from another file does (``register_jitable`` bodies of the kernel modules): a
     function compiled from an old kernel would then load and run silently. A hash of the
-    sources of every module the functions compile is kept beside the cache (``<tag>.sources``
-    in the dispatchers' cache directory); where it differs, each dispatcher's index is flushed
-    before its first call loads it, and the new stamp written (the flush comes first, so a
-    stamp never vouches for a stale cache). Call before the dispatchers' first call.
+    sources the functions compile (their own module's and those of ``inlined``) is kept beside
+    the cache (``<module>.sources`` in the dispatchers' cache directory); where it differs,
+    each dispatcher's index is flushed before its first call loads it, and the new stamp
+    written (the flush comes first, so a stamp never vouches for a stale cache). Call before
+    the dispatchers' first call.
 
     Parameters
     ----------
     dispatchers : sequence of numba dispatchers
-        Made with ``cache=True`` from functions of one file.
-    modules : sequence of modules
-        Every module whose source the functions compile (their own included).
-    tag : str
-        The stamp's file name (unique per file of dispatchers).
+        Made with ``cache=True`` from functions of one module.
+    inlined : sequence of modules
+        The other modules whose functions they compile inline.
     """
+    import sys
     from pathlib import Path
+    own = sys.modules[dispatchers[0].py_func.__module__]
     h = hashlib.blake2b(digest_size=16)
-    for mod in modules:
+    for mod in (own, *inlined):
         h.update(inspect.getsource(mod).encode())
     stamp = h.hexdigest()
     try:
-        marker = Path(dispatchers[0].stats.cache_path) / f"{tag}.sources"
+        name = own.__name__.rpartition(".")[2]
+        marker = Path(dispatchers[0].stats.cache_path) / f"{name}.sources"
         if marker.exists() and marker.read_text() == stamp:
             return True
         for d in dispatchers:
@@ -192,4 +194,3 @@ def drop_stale_caches(dispatchers, modules, tag: str) -> bool:
         return True
     except (OSError, AttributeError):  # pragma: no cover - no writable cache directory
         return False
-

@@ -25,7 +25,7 @@ KERNEL = textwrap.dedent("""
 
     if sys.argv[1] == "guard":
         from lcp_basal import _compiled
-        _compiled.drop_stale_caches([kernel], (body, sys.modules[__name__]), "kernel")
+        _compiled.drop_stale_caches([kernel], inlined=(body,))
     print(kernel())
 """)
 
