@@ -314,7 +314,7 @@ class NewtonChunks:
         self.out = np.empty(5)
         self.st, self.hint = np.empty(len(_k.CHUNK_STATE)), np.zeros(2)
         self.tol = float(solver.tol)
-        self.psi_stop = 0.5 * (1e-3 * solver.tol) ** 2   # casadi_newton._one_call's
+        self.psi_stop = solver.one_call_psi_stop
         self.call = None   # the solver's OneCall (None: not yet; False: none)
 
     def _function(self, state, t_new):

@@ -497,6 +497,13 @@ class CasadiNewton(Solver):
         return Solution(z=zz, status=status, message=message, iterations=it,
                         setup_time=t1 - t0, solve_time=time.perf_counter() - t1, info=info)
 
+    @property
+    def one_call_psi_stop(self) -> float:
+        """The merit ``psi = |Phi|^2 / 2`` at which the one call stops iterating: ``|Phi|`` a
+        thousandth of ``tol`` (the iteration's merit is in the problem's scaling of ``F``, not
+        the verdict's: the verdict decides after it)."""
+        return 0.5 * (1e-3 * self.tol) ** 2
+
     def one_call_function(self, mcp, session):
         """The one-call Newton Function of ``mcp``'s structure for this solver's settings
         (:class:`~lcp_basal.solvers._casadi_onecall.OneCall`), built on first use and kept in
@@ -533,9 +540,7 @@ class CasadiNewton(Solver):
         if built is False:
             return None
         try:
-            # stop once |Phi| is a thousandth of tol (the iteration's merit is in the
-            # problem's scaling of F, not the verdict's: the verdict below decides)
-            z, psi, it = built(z0, mcp.p, mcp.lb, mcp.ub, 0.5 * (1e-3 * self.tol) ** 2)
+            z, psi, it = built(z0, mcp.p, mcp.lb, mcp.ub, self.one_call_psi_stop)
         except Exception:  # noqa: BLE001 - a failed call falls back to the Python iteration
             return None
         if not np.isfinite(z).all():
