@@ -43,7 +43,8 @@ before (:mod:`lcp_basal.bench.floor`):
   wall-clock variant ``cost_wall``, noisier on a shared machine; a difference of two long
   runs because each run builds -- or loads from the disk cache -- its one-call Function per
   structure, a fixed cost of the run that a one-step run would not pay for the layer's
-  structure); steps the one call leaves to the Python iteration (the stop case's two steps at
+  structure; ``C_{T/2}`` the least over the repeats, so that a spike of that build in a half
+  run cannot make a cost negative); steps the one call leaves to the Python iteration (the stop case's two steps at
   the arrest) are included. The quick run measures ``"vm"`` only (no compiling),
   on two of the cases (trento, columbia).
   :func:`newton_targets` makes the target rows (the median over the cases and the worst).
@@ -275,12 +276,19 @@ def newton_loop_rows(quick: bool = False, progress=None, repeats: int | None = N
             run(t_end)   # compiled (or loaded), the chunk kernels loaded
             half = dt * round(0.5 * t_end / dt)
             cpu, wall, fls = [], [], []
+            halves, wholes = [], []
             for _ in range(repeats):
                 fc, fw = _cpu_floor(200), measure_floor(200, repeats=15).median
                 fls.append(fw)
-                ch, wh, rh = run(half)
-                cn, wn, res = run(t_end)
-                n = max(res.status.size - rh.status.size, 1)
+                halves.append(run(half))
+                wholes.append(run(t_end) + (fc, fw))
+            # the half run's least time over the repeats (as the exact loop's one-step run):
+            # each run builds its one-call Function (0.1-0.2 s for the virtual machine), whose
+            # spikes under load exceed the 200 steps' difference, so a slow half run had read
+            # -97 floors; a spike now only adds to a cost
+            ch, wh = min(x[0] for x in halves), min(x[1] for x in halves)
+            n = max(wholes[-1][2].status.size - halves[-1][2].status.size, 1)
+            for cn, wn, res, fc, fw in wholes:
                 cpu.append((cn - ch) / n / fc)
                 wall.append((wn - wh) / n / fw)
             solved = np.asarray(res.solves) > 0
